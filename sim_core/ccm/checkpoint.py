@@ -1,0 +1,168 @@
+"""Safe checkpoint I/O for the authors' format and ours.
+
+Nothing here ever unpickles code: files are read with ``torch.load(weights_only=True)`` and the
+only extra globals allowed are numpy's scalar and dtype types, which the authors' ``precs``
+record needs. Shapes are checked against the architecture before any weight is copied.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import pickle
+import re
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from sim_core.ccm.model import CCMModel
+
+FORMAT = "slungsim-ccm"
+FORMAT_VERSION = 1
+MAX_CHECKPOINT_BYTES = 32 * 1024 * 1024
+AUTHORS_KEYS = ("model_u_w1", "model_u_w2", "model_W")
+
+_NUMPY_SAFE = [np.dtype, np._core.multiarray.scalar] + [
+    getattr(np.dtypes, n) for n in ("Float64DType", "Float32DType", "Int64DType") if hasattr(np.dtypes, n)
+]
+
+
+class CheckpointError(ValueError):
+    """A checkpoint was refused; the message says why."""
+
+
+def _read_bytes(source: str | os.PathLike | bytes, max_bytes: int) -> tuple[bytes, str]:
+    if isinstance(source, (bytes, bytearray)):
+        data, name = bytes(source), "<upload>"
+    else:
+        path = Path(source)
+        name = path.name
+        if not path.is_file():
+            raise CheckpointError(f"{path}: no such checkpoint file")
+        size = path.stat().st_size
+        if size > max_bytes:
+            raise CheckpointError(f"{name}: {size} bytes is over the {max_bytes}-byte checkpoint limit")
+        data = path.read_bytes()
+    if len(data) > max_bytes:
+        raise CheckpointError(f"{name}: {len(data)} bytes is over the {max_bytes}-byte checkpoint limit")
+    if not data:
+        raise CheckpointError(f"{name}: empty file")
+    return data, name
+
+
+def _safe_load(data: bytes, name: str) -> Any:
+    try:
+        with torch.serialization.safe_globals(_NUMPY_SAFE):
+            return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
+        m = re.search(r"Unsupported global: GLOBAL ([\w.]+)", str(e))
+        what = f" (it references {m.group(1)})" if m else ""
+        raise CheckpointError(
+            f"{name}: refused, loading it would execute pickled code{what}; save a state_dict instead"
+        ) from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError, AttributeError, TypeError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise CheckpointError(f"{name}: unreadable or truncated checkpoint ({first[:200]})") from None
+
+
+def _check_state(sd: Any, expected: dict[str, torch.Tensor], what: str, name: str) -> dict[str, torch.Tensor]:
+    if not isinstance(sd, dict):
+        raise CheckpointError(f"{name}: {what} is not a state_dict")
+    missing = sorted(set(expected) - set(sd))
+    extra = sorted(set(sd) - set(expected))
+    if missing or extra:
+        raise CheckpointError(f"{name}: {what} keys differ (missing {missing}, unexpected {extra})")
+    for k, ref in expected.items():
+        v = sd[k]
+        if not isinstance(v, torch.Tensor):
+            raise CheckpointError(f"{name}: {what}.{k} is not a tensor")
+        if tuple(v.shape) != tuple(ref.shape):
+            raise CheckpointError(
+                f"{name}: {what}.{k} has shape {tuple(v.shape)}, expected {tuple(ref.shape)}"
+            )
+        if not torch.isfinite(v).all():
+            raise CheckpointError(f"{name}: {what}.{k} holds NaN or inf")
+    return sd
+
+
+def _num(v: Any, key: str, name: str, lo: float, hi: float) -> float:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise CheckpointError(f"{name}: {key} is not a number") from None
+    if not (lo < f <= hi):
+        raise CheckpointError(f"{name}: {key} = {f} outside ({lo}, {hi}]")
+    return f
+
+
+def load_checkpoint(
+    source: str | os.PathLike | bytes,
+    *,
+    f_b: float | None = None,
+    a: float | None = None,
+    max_bytes: int = MAX_CHECKPOINT_BYTES,
+) -> tuple[CCMModel, dict[str, Any]]:
+    """Load a checkpoint of either format into a float64 ``CCMModel``.
+
+    f_b, a: override the control bound and saturation factor stored with the checkpoint
+    (the authors' format stores none; it then defaults to the paper's 3.0 and 0.3).
+    Returns (model, info) where info holds the format, hash and any stored record.
+    Raises CheckpointError with the reason for anything it refuses.
+    """
+    data, name = _read_bytes(source, max_bytes)
+    obj = _safe_load(data, name)
+    if not isinstance(obj, dict):
+        raise CheckpointError(f"{name}: not a checkpoint dict (got {type(obj).__name__})")
+    info: dict[str, Any] = {"name": name, "sha256": hashlib.sha256(data).hexdigest()}
+    if obj.get("format") == FORMAT:
+        if obj.get("version") != FORMAT_VERSION:
+            raise CheckpointError(f"{name}: format version {obj.get('version')!r} is not {FORMAT_VERSION}")
+        cfg = obj.get("controller", {})
+        if not isinstance(cfg, dict):
+            raise CheckpointError(f"{name}: 'controller' is not a dict")
+        stored_fb = _num(cfg.get("f_b", 3.0), "f_b", name, 0, 50)
+        stored_a = _num(cfg.get("a", 0.3), "a", name, 0, 10)
+        w_lb = _num(cfg.get("w_lb", 0.1), "w_lb", name, 0, 10)
+        model = CCMModel(f_b=f_b or stored_fb, a=a or stored_a, w_lb=w_lb)
+        sd = _check_state(obj.get("state_dict"), model.state_dict(), "state_dict", name)
+        model.load_state_dict({k: v.to(torch.float64) for k, v in sd.items()})
+        info.update(format=FORMAT, card=obj.get("card", {}))
+    elif all(k in obj for k in AUTHORS_KEYS):
+        model = CCMModel(f_b=f_b or 3.0, a=a or 0.3)
+        for k in AUTHORS_KEYS:
+            sd = _check_state(obj[k], getattr(model, k).state_dict(), k, name)
+            getattr(model, k).load_state_dict(sd)
+        precs = obj.get("precs")
+        info.update(format="acc2026", epoch=obj.get("epoch"))
+        if isinstance(precs, (tuple, list)) and len(precs) == 5:
+            keys = ("test_loss", "p1", "p2", "c2", "control_penalty")
+            info["precs"] = {k: float(v) for k, v in zip(keys, precs)}
+    else:
+        raise CheckpointError(
+            f"{name}: neither a slungsim checkpoint nor the authors' format (keys: {sorted(map(str, obj))[:8]})"
+        )
+    model = model.to(torch.float64).eval()
+    for p in model.parameters():
+        p.requires_grad_(False)
+    return model, info
+
+
+def save_checkpoint(
+    path: str | os.PathLike, model: CCMModel, *, card: dict[str, Any] | None = None
+) -> str:
+    """Write ``model`` in our format (tensors and plain types only); returns the file's sha256."""
+    obj = {
+        "format": FORMAT,
+        "version": FORMAT_VERSION,
+        "controller": {"f_b": model.f_b, "a": model.a, "w_lb": model.w_lb},
+        "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        "card": card or {},
+    }
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    Path(path).write_bytes(buf.getvalue())
+    return hashlib.sha256(buf.getvalue()).hexdigest()

@@ -1,0 +1,173 @@
+"""The paper's 18-state slung-payload model (eqs. 2-9 and "system matrices").
+
+Pure functions over batched tensors: x (B, 18), zeta (B, 9), delta (B, 12).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from sim_core.params import PhysicalParams
+from sim_core.state import N_DRONES, cable_proj, cable_vel, payload_pos, payload_vel
+
+
+class DomainError(RuntimeError):
+    """The state has left the set where the model is defined (|r_j| >= l, or not finite)."""
+
+
+def cable_height(r: torch.Tensor, l: float) -> torch.Tensor:
+    """r: (B, 3, 2) -> z_j = sqrt(l^2 - |r_j|^2): (B, 3). NaN outside the domain."""
+    return torch.sqrt(l * l - (r * r).sum(-1))
+
+
+def cable_vectors(x: torch.Tensor, p: PhysicalParams) -> torch.Tensor:
+    """x: (B, 18) -> l_j = [r_j, z_j] from payload to drone j: (B, 3, 3)."""
+    r = cable_proj(x)
+    return torch.cat([r, cable_height(r, p.l).unsqueeze(-1)], -1)
+
+
+def b_matrices(r: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """B_j = [[1, 0], [0, 1], -r_j^T / z_j]: r (B, 3, 2), z (B, 3) -> (B, 3, 3, 2)."""
+    eye = torch.eye(2, dtype=r.dtype, device=r.device).expand(*r.shape[:-1], 2, 2)
+    return torch.cat([eye, (-r / z.unsqueeze(-1)).unsqueeze(-2)], -2)
+
+
+def b_dot(r: torch.Tensor, v: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """dB_j/dt: r, v (B, 3, 2), z (B, 3) -> (B, 3, 3, 2); only the last row is non-zero."""
+    rv = (r * v).sum(-1, keepdim=True)
+    z_ = z.unsqueeze(-1)
+    last = -(z_ * z_ * v + rv * r) / z_**3
+    return torch.cat([torch.zeros_like(r).unsqueeze(-2).expand(*r.shape[:-1], 2, 2), last.unsqueeze(-2)], -2)
+
+
+def _hstack(blocks: torch.Tensor) -> torch.Tensor:
+    """(B, 3, 3, k) per-drone blocks -> (B, 3, 3k) side by side."""
+    return blocks.permute(0, 2, 1, 3).flatten(2)
+
+
+def _blockdiag(blocks: torch.Tensor) -> torch.Tensor:
+    """(B, 3, a, b) per-drone blocks -> (B, 3a, 3b) block diagonal."""
+    B, n, a, b = blocks.shape
+    out = blocks.new_zeros(B, n, a, n, b)
+    idx = torch.arange(n, device=blocks.device)
+    out[:, idx, :, idx, :] = blocks.transpose(0, 1)
+    return out.reshape(B, n * a, n * b)
+
+
+def system_matrices(x: torch.Tensor, p: PhysicalParams) -> dict[str, torch.Tensor]:
+    """M, C, H (B, 9, 9), H_delta (B, 9, 12), f_gp (B, 9) of eq. "system matrices"."""
+    r, v = cable_proj(x), cable_vel(x)
+    z = cable_height(r, p.l)
+    Bj = b_matrices(r, z)
+    Bd = b_dot(r, v, z)
+    Bs = x.shape[0]
+    eye3 = torch.eye(3, dtype=x.dtype, device=x.device).expand(Bs, 3, 3)
+    BtB = Bj.transpose(-1, -2) @ Bj
+    BtBd = Bj.transpose(-1, -2) @ Bd
+    top = torch.cat([p.m_t * eye3, p.m_q * _hstack(Bj)], -1)
+    bottom = torch.cat([p.m_q * _hstack(Bj).transpose(-1, -2), _blockdiag(p.m_q * BtB)], -1)
+    M = torch.cat([top, bottom], -2)
+    C = torch.cat(
+        [
+            torch.cat([x.new_zeros(Bs, 3, 3), p.m_q * _hstack(Bd)], -1),
+            torch.cat([x.new_zeros(Bs, 6, 3), _blockdiag(p.m_q * BtBd)], -1),
+        ],
+        -2,
+    )
+    BjT = _blockdiag(Bj.transpose(-1, -2))  # (B, 6, 9)
+    H = torch.cat([eye3.repeat(1, 1, 3), BjT], -2)
+    H_delta = torch.cat(
+        [torch.cat([eye3, eye3.repeat(1, 1, 3)], -1), torch.cat([x.new_zeros(Bs, 6, 3), BjT], -1)], -2
+    )
+    f_gp = x.new_zeros(Bs, 9)
+    f_gp[:, 2] = -p.m_p * p.g
+    return {"M": M, "C": C, "H": H, "H_delta": H_delta, "f_gp": f_gp}
+
+
+def velocities(x: torch.Tensor) -> torch.Tensor:
+    """u = [v_p, v_1, v_2, v_3]: (B, 9)."""
+    return x[:, 9:]
+
+
+def control_affine(x: torch.Tensor, p: PhysicalParams) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """f (B, 18), G (B, 18, 9), G_delta (B, 18, 12) of xdot = f + G zeta + G_delta delta."""
+    s = system_matrices(x, p)
+    u = velocities(x)
+    rhs = torch.cat([(s["f_gp"] - (s["C"] @ u.unsqueeze(-1)).squeeze(-1)).unsqueeze(-1), s["H"], s["H_delta"]], -1)
+    sol = torch.linalg.solve(s["M"], rhs)
+    f = torch.cat([u, sol[..., 0]], -1)
+    G = torch.cat([x.new_zeros(x.shape[0], 9, 9), sol[..., 1:10]], -2)
+    G_delta = torch.cat([x.new_zeros(x.shape[0], 9, 12), sol[..., 10:]], -2)
+    return f, G, G_delta
+
+
+def xdot(x: torch.Tensor, zeta: torch.Tensor, delta: torch.Tensor, p: PhysicalParams) -> torch.Tensor:
+    """Closed-form right-hand side: x (B, 18), zeta (B, 9), delta (B, 12) -> (B, 18)."""
+    s = system_matrices(x, p)
+    u = velocities(x)
+    rhs = (
+        s["f_gp"]
+        - (s["C"] @ u.unsqueeze(-1)).squeeze(-1)
+        + (s["H"] @ zeta.unsqueeze(-1)).squeeze(-1)
+        + (s["H_delta"] @ delta.unsqueeze(-1)).squeeze(-1)
+    )
+    udot = torch.linalg.solve(s["M"], rhs.unsqueeze(-1)).squeeze(-1)
+    return torch.cat([u, udot], -1)
+
+
+def drone_positions(x: torch.Tensor, p: PhysicalParams) -> torch.Tensor:
+    """x_qj = x_p + l_j: (B, 3, 3)."""
+    return payload_pos(x).unsqueeze(-2) + cable_vectors(x, p)
+
+
+def drone_velocities(x: torch.Tensor, p: PhysicalParams) -> torch.Tensor:
+    """v_qj = v_p + B_j v_j: (B, 3, 3)."""
+    r, v = cable_proj(x), cable_vel(x)
+    Bj = b_matrices(r, cable_height(r, p.l))
+    return payload_vel(x).unsqueeze(-2) + (Bj @ v.unsqueeze(-1)).squeeze(-1)
+
+
+def drone_accelerations(x: torch.Tensor, xd: torch.Tensor, p: PhysicalParams) -> torch.Tensor:
+    """Inertial accelerations a_qj = vdot_p + B_j vdot_j + Bdot_j v_j (an ideal IMU): (B, 3, 3).
+
+    x, xd: (B, 18), the state and its time derivative.
+    """
+    r, v = cable_proj(x), cable_vel(x)
+    z = cable_height(r, p.l)
+    Bj, Bd = b_matrices(r, z), b_dot(r, v, z)
+    vdot = cable_vel(xd)
+    return payload_vel(xd).unsqueeze(-2) + (Bj @ vdot.unsqueeze(-1) + Bd @ v.unsqueeze(-1)).squeeze(-1)
+
+
+def in_domain(x: torch.Tensor, p: PhysicalParams, margin: float = 1e-6) -> torch.Tensor:
+    """(B,) bool: finite and every cable strictly below its drone (|r_j| < l)."""
+    r2 = (cable_proj(x) ** 2).sum(-1)
+    return torch.isfinite(x).all(-1) & (r2 < (p.l * (1 - margin)) ** 2).all(-1)
+
+
+def total_energy(x: torch.Tensor, p: PhysicalParams) -> torch.Tensor:
+    """Kinetic + potential energy of payload and drones, with the drones' weight cancelled: (B,).
+
+    With zeta = 0 the drones' weight is compensated, so only the payload's potential counts.
+    """
+    vq = drone_velocities(x, p)
+    ke = 0.5 * p.m_p * (payload_vel(x) ** 2).sum(-1) + 0.5 * p.m_q * (vq**2).sum((-1, -2))
+    return ke + p.m_p * p.g * payload_pos(x)[:, 2]
+
+
+__all__ = [
+    "N_DRONES",
+    "DomainError",
+    "b_dot",
+    "b_matrices",
+    "cable_height",
+    "cable_vectors",
+    "control_affine",
+    "drone_accelerations",
+    "drone_positions",
+    "drone_velocities",
+    "in_domain",
+    "system_matrices",
+    "total_energy",
+    "xdot",
+]

@@ -1,0 +1,135 @@
+"""Parameters of the closed loop: one pydantic source of defaults, with named presets.
+
+The ``paper`` preset is what the paper states; ``acc2026-code`` is what the authors' published
+code runs (see ``../shared/SPEC.md`` and ``../shared/reference/README.md``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+PRESET_NAMES = ("paper", "acc2026-code")
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class PhysicalParams(_Model):
+    """Masses, cable and inertia (paper's simulation section)."""
+
+    m_p: float = Field(1.3, gt=0, le=100, description="payload mass [kg]")
+    m_q: float = Field(1.5, gt=0, le=100, description="mass of each drone [kg]")
+    l: float = Field(0.98, gt=0, le=20, description="cable length [m]")
+    g: float = Field(9.81, gt=0, le=100, description="gravity [m/s^2]")
+    theta_z_deg: float = Field(15.0, gt=0, lt=80, description="nominal cable angle from vertical [deg]")
+    J: tuple[float, float, float] = Field((0.1, 0.1, 0.3), description="drone inertia diagonal [kg m^2]")
+
+    @property
+    def m_t(self) -> float:
+        return self.m_p + 3 * self.m_q
+
+    @property
+    def r_nominal(self) -> float:
+        """Length of a nominal cable projection, l sin(theta_z)."""
+        return self.l * math.sin(math.radians(self.theta_z_deg))
+
+
+class ControllerParams(_Model):
+    """Saturated N-CCM law: zeta = tanh(a K2 tanh(K1 e)) f_b + k*."""
+
+    f_b: float = Field(3.0, gt=0, le=50, description="control bound [N]")
+    a: float = Field(0.3, gt=0, le=10, description="saturation factor")
+    error_hold: bool = Field(
+        False,
+        description="authors' RK4 staging: keep the step-start error x_i - x*_i in every stage",
+    )
+
+
+class UDEParams(_Model):
+    enabled: bool = True
+    kappa: float = Field(1.0, gt=0, le=100, description="drone estimator rate kappa_j")
+    lambda_T: float = Field(1.0, gt=0, le=100, description="payload-effective estimator rate")
+    allocation: Literal["n", "l"] = Field(
+        "n", description="'n': unit cable vectors n_j (paper); 'l': raw l_j (authors' code)"
+    )
+    start_step: int = Field(0, ge=0, le=1000, description="first step whose update changes the estimates")
+
+
+class AttitudeParams(_Model):
+    enabled: bool = True
+    b_r: float = Field(0.5, gt=0, le=100)
+    b_omega: float = Field(2.0, gt=0, le=100)
+    quat_norm_gain: float = Field(100.0, ge=0, le=1e4, description="gain of the |q| = 1 restoring term")
+    staging: Literal["zoh", "per-stage"] = Field(
+        "zoh",
+        description=(
+            "'zoh': command held over the step, rotation integrated with the payload (paper);"
+            " 'per-stage': the authors' per-RK-stage attitude sub-step"
+        ),
+    )
+
+
+class CCMParams(_Model):
+    """Contraction-metric constants used by training and certification."""
+
+    lam: float = Field(0.5, ge=0, le=10, description="contraction rate lambda")
+    w_lb: float = Field(0.1, gt=0, le=10)
+    w_ub: float = Field(10.0, gt=0, le=1e3)
+
+
+class NoiseParams(_Model):
+    kind: Literal["none", "uniform", "gaussian"] = "none"
+    scale: float = Field(0.3, ge=0, le=50, description="'uniform': scale*U(0,1); 'gaussian': scale*N(0,1) [N]")
+    off_at: float | None = Field(None, ge=0, le=1e6, description="time after which the noise is zero [s]")
+
+
+PAPER_DELTA_C = (0.3, -0.2, 0.5) + (0.3,) * 9
+
+
+class DisturbanceParams(_Model):
+    constant: tuple[float, ...] = Field(PAPER_DELTA_C, min_length=12, max_length=12, description="delta_c [N]")
+    noise: NoiseParams = NoiseParams()
+
+
+class DragParams(_Model):
+    """Quadratic drag F = 0.5 rho CdA |v_air - v| (v_air - v) on each body."""
+
+    rho: float = Field(1.225, gt=0, le=10, description="air density [kg/m^3]")
+    cda_payload: float = Field(0.02, ge=0, le=10, description="payload drag area Cd*A [m^2]")
+    cda_drone: float = Field(0.04, ge=0, le=10, description="drone drag area Cd*A [m^2]")
+
+
+class SimParams(_Model):
+    """Everything one closed-loop run needs, except the checkpoint and trajectory."""
+
+    preset: str = "paper"
+    dt: float = Field(0.01, gt=0, le=0.1)
+    physical: PhysicalParams = PhysicalParams()
+    controller: ControllerParams = ControllerParams()
+    ude: UDEParams = UDEParams()
+    attitude: AttitudeParams = AttitudeParams()
+    ccm: CCMParams = CCMParams()
+    disturbance: DisturbanceParams = DisturbanceParams()
+    drag: DragParams = DragParams()
+
+
+def preset(name: str = "paper") -> SimParams:
+    """The named preset: ``paper`` (f_b 3, uniform noise, n_j) or ``acc2026-code``."""
+    if name == "paper":
+        return SimParams(
+            preset="paper",
+            disturbance=DisturbanceParams(noise=NoiseParams(kind="uniform", scale=0.3, off_at=31.5)),
+        )
+    if name == "acc2026-code":
+        return SimParams(
+            preset="acc2026-code",
+            controller=ControllerParams(f_b=5.0, a=0.3, error_hold=True),
+            ude=UDEParams(allocation="l", start_step=2),
+            attitude=AttitudeParams(staging="per-stage"),
+            disturbance=DisturbanceParams(noise=NoiseParams(kind="gaussian", scale=0.3)),
+        )
+    raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESET_NAMES)}")

@@ -1,0 +1,161 @@
+"""Reference trajectories x*(t) and feed-forward k*(t): hover, circle, figure-8.
+
+Two ways to build x*:
+- ``rk4`` (SPEC, the authors' way): integrate the undisturbed model under k*(t) from the
+  initial reference state, with the same RK4 and dt as the closed loop.
+- ``flat``: the exact differentially-flat reference; the payload follows the path exactly with
+  the cables held at their nominal projections, and k* solves the model's equations for it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import torch
+
+from sim_core import dynamics
+from sim_core.params import PhysicalParams
+from sim_core.state import CABLE_PROJ, PAYLOAD_POS, PAYLOAD_VEL, N_STATE
+
+TRAJECTORIES = ("hover", "circle", "figure8")
+ReferenceMode = Literal["rk4", "flat"]
+OMEGA = 0.1  # rad/s, both moving paths
+CIRCLE_RADIUS = 2.0
+
+
+def azimuths(p: PhysicalParams) -> torch.Tensor:
+    """Unit azimuth vectors a_j of the drones (0, 120, 240 deg): (3, 2)."""
+    ang = torch.tensor([0.0, 2 * math.pi / 3, 4 * math.pi / 3], dtype=torch.float64)
+    return torch.stack([torch.cos(ang), torch.sin(ang)], -1)
+
+
+def payload_path(name: str, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Position, velocity, acceleration of the payload's path: t (N,) -> three (N, 3)."""
+    w = OMEGA
+    z = torch.zeros_like(t)
+    if name == "hover":
+        return torch.stack([z, z, z], -1), torch.stack([z, z, z], -1), torch.stack([z, z, z], -1)
+    if name == "circle":
+        c, s, R = torch.cos(w * t), torch.sin(w * t), CIRCLE_RADIUS
+        return (
+            torch.stack([R * c, R * s, z], -1),
+            torch.stack([-R * w * s, R * w * c, z], -1),
+            torch.stack([-R * w * w * c, -R * w * w * s, z], -1),
+        )
+    if name == "figure8":
+        s1, c1, s2, c2 = torch.sin(w * t), torch.cos(w * t), torch.sin(2 * w * t), torch.cos(2 * w * t)
+        return (
+            torch.stack([3 * s1, 1.5 * s2, z], -1),
+            torch.stack([3 * w * c1, 3 * w * c2, z], -1),
+            torch.stack([-3 * w * w * s1, -6 * w * w * s2, z], -1),
+        )
+    raise ValueError(f"unknown trajectory {name!r}; choose one of {', '.join(TRAJECTORIES)}")
+
+
+def nominal_state(p: PhysicalParams) -> torch.Tensor:
+    """Hover state with nominal cables at the origin: (18,)."""
+    x = torch.zeros(N_STATE, dtype=torch.float64)
+    x[CABLE_PROJ] = (p.r_nominal * azimuths(p)).flatten()
+    return x
+
+
+def initial_reference(name: str, p: PhysicalParams) -> torch.Tensor:
+    """x*(0): nominal cables, the path's position and velocity at t = 0: (18,)."""
+    x = nominal_state(p)
+    pos, vel, _ = payload_path(name, torch.zeros(1, dtype=torch.float64))
+    x[PAYLOAD_POS], x[PAYLOAD_VEL] = pos[0], vel[0]
+    return x
+
+
+def feedforward(name: str, t: torch.Tensor, p: PhysicalParams) -> torch.Tensor:
+    """SPEC k*(t): hover share of the payload's weight plus (m_t / 3) a_p*(t): t (N,) -> (N, 9)."""
+    _, _, acc = payload_path(name, t)
+    a = azimuths(p)
+    hover = (p.m_p * p.g / 3) * torch.cat([math.tan(math.radians(p.theta_z_deg)) * a, torch.ones(3, 1)], -1)
+    return (hover.unsqueeze(0) + (p.m_t / 3) * acc.unsqueeze(1)).flatten(1)
+
+
+def flat_reference(name: str, t: torch.Tensor, p: PhysicalParams) -> tuple[torch.Tensor, torch.Tensor]:
+    """Exact reference: x*(t) (N, 18) and the k*(t) (N, 9) that makes it a solution of the model.
+
+    With v_j = 0 the model reduces to k_j = m_j a_p + T_j n_j and sum_j T_j n_j = m_p (a_p - g_I).
+    """
+    pos, vel, acc = payload_path(name, t)
+    x = nominal_state(p).expand(t.shape[0], N_STATE).clone()
+    x[:, PAYLOAD_POS], x[:, PAYLOAD_VEL] = pos, vel
+    n = dynamics.cable_vectors(x[:1], p)[0] / p.l  # (3 drones, 3)
+    g_I = torch.tensor([0.0, 0.0, -p.g], dtype=torch.float64)
+    tensions = torch.linalg.solve(n.T, (p.m_p * (acc - g_I)).T).T  # (N, 3)
+    k = p.m_q * acc.unsqueeze(1) + tensions.unsqueeze(-1) * n.unsqueeze(0)
+    return x, k.flatten(1)
+
+
+class ReferenceStream:
+    """x*_i and k*_i on the dt grid, produced ahead in chunks so the loop only indexes.
+
+    Shapes: ``at(i)`` -> (x* (18,), k* (9,)).
+    """
+
+    def __init__(
+        self, name: str, p: PhysicalParams, dt: float, *, mode: ReferenceMode = "rk4", chunk: int = 2048
+    ) -> None:
+        if name not in TRAJECTORIES:
+            raise ValueError(f"unknown trajectory {name!r}; choose one of {', '.join(TRAJECTORIES)}")
+        if mode not in ("rk4", "flat"):
+            raise ValueError(f"unknown reference mode {mode!r}; choose rk4 or flat")
+        self.name, self.p, self.dt, self.mode, self.chunk = name, p, dt, mode, chunk
+        self._start = 0  # step index of self._x[0]
+        self._x = initial_reference(name, p).unsqueeze(0)
+        self._k = self._ff(torch.zeros(1, dtype=torch.float64))
+
+    def _ff(self, t: torch.Tensor) -> torch.Tensor:
+        if self.mode == "flat":
+            return flat_reference(self.name, t, self.p)[1]
+        return feedforward(self.name, t, self.p)
+
+    def _extend(self) -> None:
+        i0 = self._start + self._x.shape[0] - 1
+        idx = torch.arange(i0 + 1, i0 + 1 + self.chunk, dtype=torch.float64)
+        t = idx * self.dt
+        if self.mode == "flat":
+            xs, ks = flat_reference(self.name, t, self.p)
+        else:
+            xs = [self._x[-1:]]
+            zero_d = torch.zeros(1, 12, dtype=torch.float64)
+            for j in range(self.chunk):
+                ti = (i0 + j) * self.dt
+                k_stage = feedforward(self.name, torch.tensor([ti, ti + self.dt / 2, ti + self.dt]), self.p)
+                xs.append(rk4_step(xs[-1], self.dt, lambda x, s: dynamics.xdot(x, k_stage[s : s + 1], zero_d, self.p)))
+            xs = torch.cat(xs[1:], 0)
+            ks = feedforward(self.name, t, self.p)
+        self._x = torch.cat([self._x, xs], 0)
+        self._k = torch.cat([self._k, ks], 0)
+
+    def at(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """x*_i (18,), k*_i (9,) at step i (t = i dt)."""
+        if i < self._start:
+            raise IndexError(f"reference step {i} was already dropped (window starts at {self._start})")
+        while i - self._start >= self._x.shape[0]:
+            self._extend()
+        return self._x[i - self._start], self._k[i - self._start]
+
+    def forget_before(self, i: int) -> None:
+        """Drop cached steps before i, keeping memory bounded in an endless run."""
+        drop = min(i - self._start, self._x.shape[0] - 1)
+        if drop > self.chunk:
+            self._x, self._k, self._start = self._x[drop:], self._k[drop:], self._start + drop
+
+    def rollout(self, n_steps: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """x* (n_steps, 18), k* (n_steps, 9) for steps 0..n_steps-1."""
+        self.at(n_steps - 1)
+        return self._x[:n_steps].clone(), self._k[:n_steps].clone()
+
+
+def rk4_step(x: torch.Tensor, dt: float, deriv) -> torch.Tensor:
+    """Classic RK4: deriv(x, stage) with stage 0 (t), 1 (t + dt/2), 2 (t + dt): (B, n) -> (B, n)."""
+    k1 = deriv(x, 0)
+    k2 = deriv(x + 0.5 * dt * k1, 1)
+    k3 = deriv(x + 0.5 * dt * k2, 1)
+    k4 = deriv(x + dt * k3, 2)
+    return x + dt * (k1 + 2 * k2 + 2 * k3 + k4) / 6
