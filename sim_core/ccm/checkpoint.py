@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from sim_core.ccm.model import CCMModel
+from sim_core.ccm.model import ARCHS, CCMModel, build_model
 
 FORMAT = "slungsim-ccm"
 FORMAT_VERSION = 1
@@ -127,17 +127,20 @@ def load_checkpoint(
         stored_fb = _num(cfg.get("f_b", 3.0), "f_b", name, 0, 50)
         stored_a = _num(cfg.get("a", 0.3), "a", name, 0, 10)
         w_lb = _num(cfg.get("w_lb", 0.1), "w_lb", name, 0, 10)
-        model = CCMModel(f_b=f_b or stored_fb, a=a or stored_a, w_lb=w_lb)
+        arch = cfg.get("arch", "acc2026")  # files written before the field existed
+        if arch not in ARCHS:
+            raise CheckpointError(f"{name}: unknown metric architecture {arch!r} (known: {', '.join(ARCHS)})")
+        model = build_model(arch, f_b=f_b or stored_fb, a=a or stored_a, w_lb=w_lb)
         sd = _check_state(obj.get("state_dict"), model.state_dict(), "state_dict", name)
         model.load_state_dict({k: v.to(torch.float64) for k, v in sd.items()})
-        info.update(format=FORMAT, card=obj.get("card", {}))
+        info.update(format=FORMAT, arch=arch, card=obj.get("card", {}))
     elif all(k in obj for k in AUTHORS_KEYS):
         model = CCMModel(f_b=f_b or 3.0, a=a or 0.3)
         for k in AUTHORS_KEYS:
             sd = _check_state(obj[k], getattr(model, k).state_dict(), k, name)
             getattr(model, k).load_state_dict(sd)
         precs = obj.get("precs")
-        info.update(format="acc2026", epoch=obj.get("epoch"))
+        info.update(format="acc2026", arch=model.arch, epoch=obj.get("epoch"))
         if isinstance(precs, (tuple, list)) and len(precs) == 5:
             keys = ("test_loss", "p1", "p2", "c2", "control_penalty")
             info["precs"] = {k: float(v) for k, v in zip(keys, precs)}
@@ -158,7 +161,7 @@ def save_checkpoint(
     obj = {
         "format": FORMAT,
         "version": FORMAT_VERSION,
-        "controller": {"f_b": model.f_b, "a": model.a, "w_lb": model.w_lb},
+        "controller": {"arch": model.arch, "f_b": model.f_b, "a": model.a, "w_lb": model.w_lb},
         "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
         "card": card or {},
     }

@@ -1,0 +1,146 @@
+"""Per-drone attitude loop: desired rotation, AGAS torque law, quaternion rigid-body dynamics.
+
+Paper eqs. "attitude_extraction" and "attitude_control". Leading dims are free, e.g.
+q (B, 3, 4) as (w, x, y, z), omega (B, 3, 3) body rates, R (B, 3, 3, 3).
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def hat(w: torch.Tensor) -> torch.Tensor:
+    """Skew matrix w^x: (..., 3) -> (..., 3, 3)."""
+    z = torch.zeros_like(w[..., 0])
+    return torch.stack(
+        [
+            torch.stack([z, -w[..., 2], w[..., 1]], -1),
+            torch.stack([w[..., 2], z, -w[..., 0]], -1),
+            torch.stack([-w[..., 1], w[..., 0], z], -1),
+        ],
+        -2,
+    )
+
+
+def vee(S: torch.Tensor) -> torch.Tensor:
+    """S^v = [S32, S13, S21]: (..., 3, 3) -> (..., 3)."""
+    return torch.stack([S[..., 2, 1], S[..., 0, 2], S[..., 1, 0]], -1)
+
+
+def quat_to_rot(q: torch.Tensor) -> torch.Tensor:
+    """Rotation body -> inertial of a unit quaternion (w, x, y, z): (..., 4) -> (..., 3, 3)."""
+    q = q / q.norm(dim=-1, keepdim=True)
+    w, x, y, z = q.unbind(-1)
+    return torch.stack(
+        [
+            torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            torch.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            torch.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def rot_to_quat(R: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) -> unit quaternion (..., 4) with w >= 0 (Shepperd's method, branch-free)."""
+    m = R
+    t = torch.stack(
+        [
+            1 + m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2],
+            1 + m[..., 0, 0] - m[..., 1, 1] - m[..., 2, 2],
+            1 - m[..., 0, 0] + m[..., 1, 1] - m[..., 2, 2],
+            1 - m[..., 0, 0] - m[..., 1, 1] + m[..., 2, 2],
+        ],
+        -1,
+    )
+    cands = torch.stack(
+        [
+            torch.stack([t[..., 0], m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1),
+            torch.stack([m[..., 2, 1] - m[..., 1, 2], t[..., 1], m[..., 1, 0] + m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0]], -1),
+            torch.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] + m[..., 0, 1], t[..., 2], m[..., 2, 1] + m[..., 1, 2]], -1),
+            torch.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 2, 1] + m[..., 1, 2], t[..., 3]], -1),
+        ],
+        -2,
+    )
+    best = t.argmax(-1, keepdim=True).unsqueeze(-1).expand(*t.shape, 4)[..., :1, :]
+    q = torch.gather(cands, -2, best).squeeze(-2)
+    q = q / q.norm(dim=-1, keepdim=True)
+    return q * torch.where(q[..., :1] < 0, -1.0, 1.0)
+
+
+def desired_rotation(f_lc: torch.Tensor, psi: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """R_d = [n_x n_y n_z] from the desired total lift and yaw: f_lc (..., 3) -> R_d (..., 3, 3), f (...)."""
+    f = f_lc.norm(dim=-1)
+    nz = f_lc / f.unsqueeze(-1)
+    c, s = torch.cos(torch.tensor(psi, dtype=f_lc.dtype)), torch.sin(torch.tensor(psi, dtype=f_lc.dtype))
+    nx_t = torch.stack([c.expand_as(f), s.expand_as(f), -(c * nz[..., 0] + s * nz[..., 1]) / nz[..., 2]], -1)
+    nx = nx_t / nx_t.norm(dim=-1, keepdim=True)
+    ny = torch.linalg.cross(nz, nx)
+    ny = ny / ny.norm(dim=-1, keepdim=True)
+    return torch.stack([nx, ny, nz], -1), f
+
+
+def rates_from_history(
+    R_d: torch.Tensor, R_prev: torch.Tensor, R_prev2: torch.Tensor, dt: float, step: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """omega_d and its rate by backward differences over the last three desired rotations.
+
+    omega_d,k = (R_k^T (R_k - R_{k-1}) / dt)^v and its rate is the difference of two such
+    values. Before enough history exists (step 0 for omega_d, steps 0-1 for its rate) each is
+    zero, as in the authors' code; that also spares the tracker a start-up kick.
+    """
+    w_d = vee(R_d.transpose(-1, -2) @ (R_d - R_prev)) / dt
+    if step < 1:
+        return torch.zeros_like(w_d), torch.zeros_like(w_d)
+    if step < 2:
+        return w_d, torch.zeros_like(w_d)
+    w_prev = vee(R_prev.transpose(-1, -2) @ (R_prev - R_prev2)) / dt
+    return w_d, (w_d - w_prev) / dt
+
+
+def agas_torque(
+    R: torch.Tensor,
+    w: torch.Tensor,
+    R_d: torch.Tensor,
+    w_d: torch.Tensor,
+    wdot_d: torch.Tensor,
+    J: torch.Tensor,
+    b_r: float,
+    b_w: float,
+) -> torch.Tensor:
+    """Torque of paper eq. "attitude_control" (Roza & Maggiore's AGAS tracker): (..., 3).
+
+    R, R_d (..., 3, 3); w, w_d, wdot_d (..., 3); J (3, 3).
+    """
+    Rt = R_d.transpose(-1, -2) @ R
+    RtT = Rt.transpose(-1, -2)
+    w_t = w - (RtT @ w_d.unsqueeze(-1)).squeeze(-1)
+    # e_r = sum_i e_i^x R~ e_i = vee(R~ - R~^T), written without a Python loop
+    e_r = vee(Rt - RtT)
+    Jw = (J @ w.unsqueeze(-1)).squeeze(-1)
+    Jwt = (J @ w_t.unsqueeze(-1)).squeeze(-1)
+    inner = torch.linalg.cross(w_t, (RtT @ w_d.unsqueeze(-1)).squeeze(-1)) - (RtT @ wdot_d.unsqueeze(-1)).squeeze(-1)
+    return (
+        -b_w * w_t
+        - b_r * e_r
+        - torch.linalg.cross(w_t, Jwt)
+        + torch.linalg.cross(w, Jw)
+        - (J @ inner.unsqueeze(-1)).squeeze(-1)
+    )
+
+
+def quat_mul_vec(q: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """q (x) [0, w]: q (..., 4), w (..., 3) -> (..., 4)."""
+    qw, qv = q[..., :1], q[..., 1:]
+    return torch.cat([-(qv * w).sum(-1, keepdim=True), qw * w + torch.linalg.cross(qv, w)], -1)
+
+
+def quat_deriv(q: torch.Tensor, w: torch.Tensor, k_norm: float) -> torch.Tensor:
+    """dq/dt = q (x) [0, w] / 2 + k (1 - |q|^2) q; the second term pulls |q| back to 1."""
+    return 0.5 * quat_mul_vec(q, w) + k_norm * (1 - (q * q).sum(-1, keepdim=True)) * q
+
+
+def rate_deriv(w: torch.Tensor, tau: torch.Tensor, J: torch.Tensor, J_inv: torch.Tensor) -> torch.Tensor:
+    """Euler's equation J wdot = tau - w x J w: (..., 3)."""
+    Jw = (J @ w.unsqueeze(-1)).squeeze(-1)
+    return (J_inv @ (tau - torch.linalg.cross(w, Jw)).unsqueeze(-1)).squeeze(-1)

@@ -1,0 +1,120 @@
+"""Contraction and dual conditions (paper eqs. "contraction condition", "contraction condition
+bound", "dual condition 1", "dual condition 2") and the C3M-style training losses.
+
+Notation: W the dual metric, M = W^-1, A_cl = A + G K the closed-loop Jacobian with
+A = df/dx + sum_i dg_i/dx zeta_i, and xdot = f + G zeta. G = [0; b] with b invertible, so the
+annihilator of G is G_ann = [I_9; 0] and G_ann^T X G_ann is the position block X[:9, :9].
+
+The contraction condition is congruent to its dual form
+    Q = -dW[xdot] + A_cl W + W A_cl^T + 2 lam W      (P-form = M Q M),
+so both have eigenvalues of the same sign. Q is normalised by the Cholesky factor W = R R^T:
+R^-1 Q R^-T has eigenvalues mu + 2 lam, mu the local contraction rates of the metric, which makes
+the hinge scale-free (and shifting lam a pure shift).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from sim_core.ccm.data import Samples
+from sim_core.ccm.jacobians import controller_jacobian
+from sim_core.ccm.model import CCMModel
+from sim_core.state import CABLE_PROJ, NET_INPUT, POSITIONS, VELOCITIES
+
+Q_BLOCK = POSITIONS  # G_ann^T X G_ann = X[:9, :9]
+
+
+@dataclass
+class Conditions:
+    """Per-sample matrices; B samples.
+
+    W (B, 18, 18); Q0 (B, 18, 18): the dual-form contraction matrix at lam = 0;
+    C1_0 (B, 9, 9): dual condition 1 at lam = 0; C2 (B, 9, 9, 9) (input i first) or None.
+    """
+
+    W: torch.Tensor
+    Q0: torch.Tensor
+    C1_0: torch.Tensor
+    C2: torch.Tensor | None
+
+    def Q(self, lam: float) -> torch.Tensor:
+        return self.Q0 + 2 * lam * self.W
+
+    def C1(self, lam: float) -> torch.Tensor:
+        return self.C1_0 + 2 * lam * self.W[:, Q_BLOCK, Q_BLOCK]
+
+
+def conditions(model: CCMModel, s: Samples, *, with_c2: bool = False) -> Conditions:
+    """Evaluate the conditions of ``model`` at the samples (differentiable in its parameters)."""
+    t = s.terms
+    u_fb, K = controller_jacobian(model, s.x, s.x_ref)
+    u = u_fb + s.u_ref
+    # Bottom rows of A_cl; the top rows of A (and A_cl) are [0 I].
+    dbu = (t.db @ u[:, None, :, None]).squeeze(-1)  # (B, 9, 6): sum_i db_i/dr u_i
+    A_bot = torch.nn.functional.pad(t.dfv, (NET_INPUT.start, 0))
+    A_bot = A_bot + torch.nn.functional.pad(dbu, (CABLE_PROJ.start, A_bot.shape[-1] - CABLE_PROJ.stop))
+    Acl_bot = A_bot + t.b @ K
+    Gu = torch.nn.functional.pad((t.b @ u.unsqueeze(-1)).squeeze(-1), (VELOCITIES.start, 0))
+    dirs = [t.f, Gu]
+    if with_c2:
+        dirs += list(torch.nn.functional.pad(t.b, (0, 0, VELOCITIES.start, 0)).unbind(-1))
+    W, dW = model.metric_jvp(s.x, torch.stack(dirs, 1))
+    AW = torch.cat([W[:, VELOCITIES, :], Acl_bot @ W], 1)
+    Q0 = -(dW[:, 0] + dW[:, 1]) + AW + AW.transpose(-1, -2)
+    # Dual condition 1: G_ann^T (-dW[f] + sym(df/dx W)) G_ann, and (df/dx W)[:9, :9] = W[9:, :9].
+    Wvq = W[:, VELOCITIES, Q_BLOCK]
+    C1_0 = -dW[:, 0, Q_BLOCK, Q_BLOCK] + Wvq + Wvq.transpose(-1, -2)
+    # Dual condition 2: the dg_i/dx W terms vanish in the position block (g_i = [0; b_i]).
+    C2 = dW[:, 2:, Q_BLOCK, Q_BLOCK] if with_c2 else None
+    return Conditions(W, Q0, C1_0, C2)
+
+
+def normalised(X: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
+    """R^-1 X R^-T with W = R R^T: X, W (B, n, n) -> (B, n, n)."""
+    R = torch.linalg.cholesky(W)
+    Y = torch.linalg.solve_triangular(R, X, upper=False)
+    return torch.linalg.solve_triangular(R, Y.transpose(-1, -2), upper=False)
+
+
+def paper_matrix(Q: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
+    """P-form contraction matrix M Q M (M = W^-1) of paper eq. "contraction condition": (B, 18, 18)."""
+    MQ = torch.linalg.solve(W, Q)
+    X = torch.linalg.solve(W, MQ.transpose(-1, -2))
+    return 0.5 * (X + X.transpose(-1, -2))
+
+
+def rates(c: Conditions) -> tuple[torch.Tensor, torch.Tensor]:
+    """Generalised eigenvalues (ascending) of (Q0, W) and of (C1_0, W_qq): (B, 18), (B, 9).
+
+    The contraction condition at lam holds iff the largest of the first is < -2 lam.
+    """
+    Wq = c.W[:, Q_BLOCK, Q_BLOCK]
+    return (
+        torch.linalg.eigvalsh(normalised(c.Q0, c.W)),
+        torch.linalg.eigvalsh(normalised(c.C1_0, Wq)),
+    )
+
+
+def training_loss(
+    c: Conditions, *, lam: float, w_ub: float, margin: float, c2_weight: float = 1.0
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """Hinges on the eigenvalues (not random directions) plus the C2 residual when present.
+
+    Returns the scalar loss and its parts (detached floats, with the batch's p1 and p2 at lam).
+    """
+    mu, nu = rates(c)
+    contraction = torch.relu(mu + 2 * lam + margin).sum(-1).mean()
+    dual1 = torch.relu(nu + 2 * lam + margin).sum(-1).mean()
+    bound = torch.relu(torch.linalg.eigvalsh(c.W) - w_ub).sum(-1).mean()
+    loss = contraction + dual1 + bound
+    parts = {"contraction": contraction.item(), "dual1": dual1.item(), "bound": bound.item()}
+    if c.C2 is not None:
+        c2 = c.C2.square().sum((-1, -2)).mean(0).sum()
+        loss = loss + c2_weight * c2
+        parts["c2"] = c2.item()
+    with torch.no_grad():
+        parts["p1"] = (mu[:, -1] < -2 * lam).double().mean().item()
+        parts["p2"] = (nu[:, -1] < -2 * lam).double().mean().item()
+    return loss, parts
