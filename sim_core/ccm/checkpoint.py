@@ -155,14 +155,21 @@ def load_checkpoint(
 
 
 def save_checkpoint(
-    path: str | os.PathLike, model: CCMModel, *, card: dict[str, Any] | None = None
+    path: str | os.PathLike,
+    model: CCMModel,
+    *,
+    card: dict[str, Any] | None = None,
+    dtype: torch.dtype | None = None,
 ) -> str:
-    """Write ``model`` in our format (tensors and plain types only); returns the file's sha256."""
+    """Write ``model`` in our format (tensors and plain types only); returns the file's sha256.
+
+    dtype: store the weights in this precision (default: as they are).
+    """
     obj = {
         "format": FORMAT,
         "version": FORMAT_VERSION,
         "controller": {"arch": model.arch, "f_b": model.f_b, "a": model.a, "w_lb": model.w_lb},
-        "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        "state_dict": {k: v.detach().cpu().to(dtype or v.dtype).clone() for k, v in model.state_dict().items()},
         "card": card or {},
     }
     buf = io.BytesIO()
