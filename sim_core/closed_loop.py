@@ -10,6 +10,7 @@ Two stagings of one step (``SimParams.attitude.staging``):
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 
 import torch
@@ -81,7 +82,7 @@ class ClosedLoop:
         reference_mode: ReferenceMode = "rk4",
     ) -> None:
         self.params = params
-        self.model = model
+        self.set_model(model)
         self.trajectory = trajectory
         self.reference_mode = reference_mode
         self.seed = seed
@@ -129,7 +130,11 @@ class ClosedLoop:
         )
 
     def set_model(self, model: CCMModel) -> None:
-        self.model = model
+        """Fly ``model``'s networks with the run's control bound f_b and saturation a (the
+        preset decides them, not the checkpoint)."""
+        flown = copy.copy(model)  # shares the weights; only the two scalars differ
+        flown.f_b, flown.a = self.params.controller.f_b, self.params.controller.a
+        self.model = flown
 
     def set_ude(self, enabled: bool) -> None:
         self.ude_enabled = bool(enabled)
@@ -156,7 +161,9 @@ class ClosedLoop:
 
         est = s.est
         if s.i >= p.ude.start_step:
-            est = ude.update(s.est, s.x, k1, applied, P, p.ude, dt)
+            if s.i == p.ude.start_step and p.ude.zero_initial_momentum:
+                est = ude.UDEState(est.delta_hat, ude.momentum(s.x, P), est.delta_T_hat)
+            est = ude.update(est, s.x, k1, applied, P, p.ude, dt)
         dT_true, dperp_true = ude.effective_disturbance(delta, lvec, P.l)
         perp_hat = ude.perp_estimates(est, lvec, P.l)
         rec = StepRecord(
@@ -175,6 +182,7 @@ class ClosedLoop:
             ude_perp_err=(perp_hat - dperp_true).norm(dim=-1),
         )
         self._commit(s, x_new, q_new, w_new, R_d, est)
+        self.last_record = rec
         return rec
 
     def _commit(self, s: LoopState, x, q, w, R_d, est) -> None:
@@ -269,6 +277,40 @@ class ClosedLoop:
         w_new = _rk4_from(w, None, dt, lambda v: att.rate_deriv(v, tau, self._J, self._J_inv))
         q_new = _rk4_from(q, None, dt, lambda v: att.quat_deriv(v, w, a.quat_norm_gain))
         return q_new, w_new
+
+    def snapshot(self, b: int = 0) -> dict:
+        """Plain-number view of scenario b for displays: the current state, and the forces of the
+        last step. Geometry comes from ``dynamics`` so no caller re-derives it."""
+        s, P = self.state, self.params.physical
+        x = s.x[b : b + 1]
+        x_ref, _ = self.reference.at(s.i)
+        rec = getattr(self, "last_record", None)
+        out = {
+            "t": s.t,
+            "step": s.i,
+            "x": x[0].tolist(),
+            "x_ref": x_ref.tolist(),
+            "payload_pos": x[0, :3].tolist(),
+            "payload_ref": x_ref[:3].tolist(),
+            "drone_pos": dynamics.drone_positions(x, P)[0].tolist() if bool(s.alive[b]) else None,
+            "quaternions": s.q[b].tolist(),
+            "body_rates": s.w[b].tolist(),
+            "ude_enabled": self.ude_enabled,
+            "alive": bool(s.alive[b]),
+            "reason": s.reason[b],
+        }
+        if rec is not None:
+            out.update(
+                zeta_cmd=rec.zeta_cmd[b].tolist(),
+                zeta_applied=rec.zeta_applied[b].tolist(),
+                delta=rec.delta[b].tolist(),
+                ude_T_hat=rec.ude_T_hat[b].tolist(),
+                ude_perp_hat=rec.ude_perp_hat[b].tolist(),
+                ude_T_err=float(rec.ude_T_err[b]),
+                ude_perp_err=rec.ude_perp_err[b].tolist(),
+                payload_error=(rec.x[b, :3] - rec.x_ref[b, :3]).tolist(),
+            )
+        return out
 
     # ----- headless runs -----
 

@@ -57,6 +57,13 @@ class UDEParams(_Model):
         "n", description="'n': unit cable vectors n_j (paper); 'l': raw l_j (authors' code)"
     )
     start_step: int = Field(0, ge=0, le=1000, description="first step whose update changes the estimates")
+    zero_initial_momentum: bool = Field(
+        True,
+        description=(
+            "start the integral at the momentum of the first update, so delta_hat_T starts at 0;"
+            " the authors' code starts it at 0, so delta_hat_T starts at lambda_T times the momentum"
+        ),
+    )
 
 
 class AttitudeParams(_Model):
@@ -128,7 +135,7 @@ def preset(name: str = "paper") -> SimParams:
         return SimParams(
             preset="acc2026-code",
             controller=ControllerParams(f_b=5.0, a=0.3, error_hold=True),
-            ude=UDEParams(allocation="l", start_step=2),
+            ude=UDEParams(allocation="l", start_step=2, zero_initial_momentum=False),
             attitude=AttitudeParams(staging="per-stage"),
             disturbance=DisturbanceParams(noise=NoiseParams(kind="gaussian", scale=0.3)),
         )

@@ -99,6 +99,11 @@ def _num(v: Any, key: str, name: str, lo: float, hi: float) -> float:
     return f
 
 
+def load_plain(source: str | os.PathLike | bytes, *, max_bytes: int = MAX_CHECKPOINT_BYTES) -> Any:
+    """Read a file of tensors and plain types (no code) with ``weights_only=True``."""
+    return _safe_load(*_read_bytes(source, max_bytes))
+
+
 def load_checkpoint(
     source: str | os.PathLike | bytes,
     *,

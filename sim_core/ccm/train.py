@@ -1,0 +1,331 @@
+"""Trainer: learns the dual metric W(x) and the controller jointly with the C3M losses.
+
+One dataset of (x, x*, k*) is drawn from the ``train`` stream and its model terms (f, G and
+their Jacobians) are computed once; every step then needs only the networks and their analytic
+input-Jacobians. After every epoch the full training state goes to ``<out>.resume.pt``; the
+model and its card are written to ``out`` only when the run completes, so a failed or
+interrupted run never leaves a model behind. The returned model is the epoch with the best
+validation p1 (``validate`` stream); the card's certification uses the ``certify`` stream.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import subprocess
+import time
+from pathlib import Path
+from typing import Any, Literal
+
+import torch
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from tqdm import tqdm
+
+from sim_core.ccm import certify as cert
+from sim_core.ccm.checkpoint import CheckpointError, load_plain, save_checkpoint
+from sim_core.ccm.data import Samples, generator, sample_training
+from sim_core.ccm.losses import conditions, training_loss
+from sim_core.ccm.model import ARCHS, CCMModel, build_model
+from sim_core.params import PhysicalParams
+
+STATE_FORMAT = "slungsim-ccm-train-state"
+MAX_STATE_BYTES = 256 * 1024 * 1024
+
+
+class TrainError(RuntimeError):
+    """Training stopped; the message says at which epoch and why."""
+
+
+class TrainConfig(BaseModel):
+    """Everything a training run depends on (a JSON file, overridden by CLI flags)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    arch: Literal[ARCHS] = Field("c3m-structured", description="metric architecture")
+    n_train: int = Field(131072, ge=1, le=4_194_304, description="training samples")
+    n_val: int = Field(8192, ge=1, le=1_048_576, description="validation samples (model selection)")
+    batch: int = Field(1024, ge=1, le=65536)
+    epochs: int = Field(20, ge=1, le=10000)
+    lr: float = Field(1e-3, gt=0, le=1.0, description="initial learning rate (Adam)")
+    lr_final: float = Field(5e-5, ge=0, le=1.0, description="learning rate at the last step (cosine decay)")
+    warmup_steps: int = Field(100, ge=0, le=1_000_000, description="linear warm-up steps")
+    grad_clip: float = Field(10.0, gt=0, le=1e6, description="max gradient norm")
+    lam: float = Field(0.5, ge=0, le=10, description="contraction rate lambda")
+    margin: float = Field(0.1, ge=0, le=10, description="hinge margin on the normalised eigenvalues [1/s]")
+    w_lb: float = Field(0.1, gt=0, le=10)
+    w_ub: float = Field(10.0, gt=0, le=1e3)
+    c2_weight: float = Field(1.0, ge=0, le=1e6, description="weight of the C2 residual (unstructured arch)")
+    f_b: float = Field(3.0, gt=0, le=50, description="control bound [N]")
+    a: float = Field(0.3, gt=0, le=10, description="saturation factor")
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    device: str = Field("cpu", pattern=r"^(cpu|cuda(:\d+)?)$")
+    dtype: Literal["float32", "float64"] = "float64"
+    threads: int | None = Field(None, ge=1, le=256, description="torch intra-op threads (default: torch's)")
+    certify_samples: int = Field(32768, ge=0, le=1_048_576, description="held-out samples in the card (0: skip)")
+    certify_horizon_s: float = Field(63.0, gt=0, le=1000, description="span of the references certified")
+
+    @model_validator(mode="after")
+    def _check(self) -> "TrainConfig":
+        if self.w_lb >= self.w_ub:
+            raise ValueError(f"w_lb ({self.w_lb}) must be below w_ub ({self.w_ub})")
+        if self.lr_final > self.lr:
+            raise ValueError(f"lr_final ({self.lr_final}) must not exceed lr ({self.lr})")
+        return self
+
+
+def load_config(path: str | os.PathLike | None, overrides: dict[str, Any]) -> TrainConfig:
+    """Config from a JSON file (optional) with ``overrides`` on top; raises ValueError on bad input."""
+    base: dict[str, Any] = {}
+    if path is not None:
+        try:
+            base = json.loads(Path(path).read_text())
+        except (OSError, UnicodeDecodeError) as e:
+            raise ValueError(f"{path}: cannot read config ({e.strerror or e})") from None
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
+        if not isinstance(base, dict):
+            raise ValueError(f"{path}: the config must be a JSON object")
+    try:
+        return TrainConfig(**{**base, **overrides})
+    except Exception as e:  # pydantic.ValidationError, flattened to one line
+        errs = getattr(e, "errors", None)
+        if callable(errs):
+            msg = "; ".join(f"{'.'.join(map(str, x['loc'])) or 'config'}: {x['msg']}" for x in errs())
+        else:
+            msg = str(e)
+        raise ValueError(f"bad training config: {msg}") from None
+
+
+def code_version() -> str:
+    """``git describe`` of the source tree, or 'unknown'."""
+    try:
+        out = subprocess.run(
+            ["git", "describe", "--always", "--dirty", "--tags"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def lr_at(cfg: TrainConfig, step: int, total: int) -> float:
+    """Linear warm-up, then cosine from lr to lr_final over the remaining steps."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    frac = (step - cfg.warmup_steps) / max(1, total - cfg.warmup_steps)
+    return cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1 + math.cos(math.pi * min(1.0, frac)))
+
+
+def state_path(out: str | os.PathLike) -> Path:
+    out = Path(out)
+    return out.with_name(out.stem + ".resume.pt")
+
+
+def card_path(out: str | os.PathLike) -> Path:
+    return Path(out).with_suffix(".json")
+
+
+def _validate(model: CCMModel, val: Samples, cfg: TrainConfig) -> dict[str, float]:
+    sums: dict[str, float] = {}
+    with torch.no_grad():
+        for i in range(0, len(val), 4096):
+            chunk = val.index(slice(i, i + 4096))
+            loss, parts = training_loss(
+                conditions(model, chunk, with_c2=not model.c2_by_construction),
+                lam=cfg.lam,
+                w_ub=cfg.w_ub,
+                margin=cfg.margin,
+                c2_weight=cfg.c2_weight,
+            )
+            for k, v in {"loss": loss.item(), **parts}.items():
+                sums[k] = sums.get(k, 0.0) + v * len(chunk)
+    return {k: v / len(val) for k, v in sums.items()}
+
+
+def _build_data(cfg: TrainConfig, p: PhysicalParams, dtype: torch.dtype) -> tuple[Samples, Samples]:
+    train = Samples.build(*sample_training(cfg.n_train, generator("train", cfg.seed), p), p)
+    val = Samples.build(*sample_training(cfg.n_val, generator("validate", cfg.seed), p), p)
+    return train.to(dtype), val.to(dtype)
+
+
+def train(
+    cfg: TrainConfig,
+    out: str | os.PathLike,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+    p: PhysicalParams | None = None,
+) -> dict[str, Any]:
+    """Run (or resume) training; writes ``out`` and its JSON card; returns the card.
+
+    Raises TrainError (NaN, bad resume state) with the epoch and the reason.
+    """
+    p = p or PhysicalParams()
+    out = Path(out)
+    if not out.parent.is_dir():
+        raise TrainError(f"{out.parent}: output directory does not exist")
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    dtype = torch.float32 if cfg.dtype == "float32" else torch.float64
+    device = torch.device(cfg.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise TrainError(f"device {cfg.device} requested but CUDA is not available")
+    cfg_json = cfg.model_dump_json()
+
+    torch.manual_seed(cfg.seed)
+    model = build_model(cfg.arch, f_b=cfg.f_b, a=cfg.a, w_lb=cfg.w_lb).to(dtype)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    start_epoch, wall_prev, history = 0, 0.0, []
+    best: dict[str, Any] = {"epoch": -1, "p1": -1.0, "loss": math.inf, "state": None}
+    sp = state_path(out)
+    if resume:
+        if not sp.is_file():
+            raise TrainError(f"{sp}: no training state to resume from")
+        st = _load_state(sp)
+        if st["config"] != cfg_json:
+            raise TrainError(f"{sp}: saved for a different training config; resume needs the same config")
+        try:
+            model.load_state_dict(st["model"])
+            opt.load_state_dict(st["optimizer"])
+        except (RuntimeError, ValueError, KeyError) as e:
+            raise TrainError(f"{sp}: training state does not fit the model ({str(e).splitlines()[0][:200]})") from None
+        start_epoch, wall_prev, history = st["epoch"], st["wall_s"], json.loads(st["history"])
+        best = {**json.loads(st["best"]), "state": st["best_state"]}
+    model.to(device)
+
+    t0 = time.perf_counter()
+    train_set, val_set = _build_data(cfg, p, dtype)
+    train_set, val_set = _to_device(train_set, device), _to_device(val_set, device)
+    data_s = time.perf_counter() - t0
+    steps_per_epoch = math.ceil(cfg.n_train / cfg.batch)
+    total = steps_per_epoch * cfg.epochs
+    with_c2 = not model.c2_by_construction
+
+    for epoch in range(start_epoch, cfg.epochs):
+        perm = torch.randperm(cfg.n_train, generator=torch.Generator().manual_seed(cfg.seed * 100003 + epoch))
+        bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False)
+        run: dict[str, float] = {}
+        model.train()
+        for k in bar:
+            step = epoch * steps_per_epoch + k
+            for g in opt.param_groups:
+                g["lr"] = lr_at(cfg, step, total)
+            idx = perm[k * cfg.batch : (k + 1) * cfg.batch].to(device)
+            loss, parts = training_loss(
+                conditions(model, train_set.index(idx), with_c2=with_c2),
+                lam=cfg.lam,
+                w_ub=cfg.w_ub,
+                margin=cfg.margin,
+                c2_weight=cfg.c2_weight,
+            )
+            if not math.isfinite(loss.item()):
+                bad = ", ".join(k2 for k2, v in parts.items() if not math.isfinite(v)) or "loss"
+                raise TrainError(f"epoch {epoch + 1}, step {k + 1}: non-finite loss ({bad}); no model written")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            opt.step()
+            for key, v in {"loss": loss.item(), **parts}.items():
+                run[key] = run.get(key, 0.0) + v
+            bar.set_postfix(loss=f"{run['loss'] / (k + 1):.4f}", p1=f"{run['p1'] / (k + 1):.3f}", p2=f"{run['p2'] / (k + 1):.3f}")
+        bar.close()
+        model.eval()
+        val = _validate(model, val_set, cfg)
+        if not math.isfinite(val["loss"]):
+            raise TrainError(f"epoch {epoch + 1}: non-finite validation loss; no model written")
+        wall = wall_prev + time.perf_counter() - t0
+        record = {
+            "epoch": epoch + 1,
+            "lr": opt.param_groups[0]["lr"],
+            "train": {k: v / steps_per_epoch for k, v in run.items()},
+            "val": val,
+            "wall_s": wall,
+        }
+        history.append(record)
+        if (val["p1"], -val["loss"]) > (best["p1"], -best["loss"]):
+            best = {"epoch": epoch + 1, "p1": val["p1"], "loss": val["loss"], "state": _cpu_state(model)}
+        if progress:
+            tqdm.write(
+                f"epoch {epoch + 1}/{cfg.epochs}: train loss {record['train']['loss']:.4f} p1 {record['train']['p1']:.4f}"
+                f" | val loss {val['loss']:.4f} p1 {val['p1']:.4f} p2 {val['p2']:.4f} | {wall:.0f} s"
+            )
+        _save_state(sp, cfg_json, model, opt, epoch + 1, wall, history, best)
+
+    final = build_model(cfg.arch, f_b=cfg.f_b, a=cfg.a, w_lb=cfg.w_lb).to(dtype)
+    final.load_state_dict(best["state"])
+    train_wall = wall_prev + time.perf_counter() - t0
+    card: dict[str, Any] = {
+        "kind": "slungsim N-CCM checkpoint",
+        "arch": cfg.arch,
+        "config": json.loads(cfg_json),
+        "seed": cfg.seed,
+        "data": {
+            "n_train": cfg.n_train,
+            "n_val": cfg.n_val,
+            "distribution": "authors' training distribution (SPEC), streams train/validate",
+            "data_build_s": data_s,
+        },
+        "selected_epoch": best["epoch"],
+        "history": history,
+        "train_wall_s": train_wall,
+        "code_version": code_version(),
+        "torch": torch.__version__,
+        "platform": f"{platform.machine()} {platform.system()}, {torch.get_num_threads()} threads",
+    }
+    if cfg.certify_samples:
+        t1 = time.perf_counter()
+        rep = cert.certify(
+            final.to(torch.float64), samples=cfg.certify_samples, lam=cfg.lam, seed=cfg.seed,
+            horizon_s=cfg.certify_horizon_s, p=p,
+        )
+        card["certification"] = cert.public(rep)
+        card["certification"]["wall_s"] = time.perf_counter() - t1
+    card["wall_s"] = wall_prev + time.perf_counter() - t0
+    sha = save_checkpoint(out, final, card=card)
+    card_path(out).write_text(json.dumps({**card, "checkpoint": out.name, "sha256": sha}, indent=2) + "\n")
+    sp.unlink(missing_ok=True)
+    return {**card, "checkpoint": str(out), "sha256": sha}
+
+
+def _to_device(s: Samples, device: torch.device) -> Samples:
+    if device.type == "cpu":
+        return s
+    return Samples(s.x.to(device), s.x_ref.to(device), s.u_ref.to(device), s.terms.to(device=device))
+
+
+def _cpu_state(model: CCMModel) -> dict[str, torch.Tensor]:
+    return {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+
+
+def _save_state(path: Path, cfg_json: str, model, opt, epoch: int, wall: float, history, best) -> None:
+    obj = {
+        "format": STATE_FORMAT,
+        "config": cfg_json,
+        "epoch": epoch,
+        "wall_s": wall,
+        "model": _cpu_state(model),
+        "optimizer": opt.state_dict(),
+        "history": json.dumps(history),
+        "best": json.dumps({k: v for k, v in best.items() if k != "state"}),
+        "best_state": best["state"],
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _load_state(path: Path) -> dict[str, Any]:
+    try:
+        st = load_plain(path, max_bytes=MAX_STATE_BYTES)
+    except CheckpointError as e:
+        raise TrainError(f"cannot resume: {e}") from None
+    keys = ("config", "epoch", "wall_s", "model", "optimizer", "history", "best", "best_state")
+    if not isinstance(st, dict) or st.get("format") != STATE_FORMAT or any(k not in st for k in keys):
+        raise TrainError(f"{path}: not a slungsim training state")
+    return st
+
