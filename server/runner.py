@@ -1,0 +1,378 @@
+"""Real-time stepping of one ``ClosedLoop``: a sim thread, a command queue, published snapshots.
+
+Only the sim thread touches the loop. Every change (a request, a GUI control) is a command
+that the sim thread runs between two steps; readers never see a half-updated state because
+they only read ``Runner.latest``, an immutable record replaced after each step or command.
+"""
+
+from __future__ import annotations
+
+import collections
+import queue
+import threading
+import time
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from typing import Any, Callable, TypeVar
+
+import numpy as np
+import torch
+
+from sim_core.ccm.model import CCMModel
+from sim_core.closed_loop import ClosedLoop
+from sim_core.disturbance import Disturbance
+from sim_core.params import DisturbanceParams
+from sim_core.traces import Traces
+
+T = TypeVar("T")
+
+TRACE_CAPACITY = 60_000  # 10 min at 100 Hz
+SPEED_RANGE = (0.1, 10.0)
+RTF_WINDOW_S = 2.0
+COMMAND_TIMEOUT_S = 5.0
+# ReferenceStream integrates the reference ahead 2048 steps at a time: ~1.5 s of compute, a
+# stall of the real-time loop every 20 s of sim time. One step at a time costs the same in
+# total (~1 ms a step) without the stall.
+REFERENCE_CHUNK = 1
+
+
+class LoopNotRunning(RuntimeError):
+    """The sim thread is not there to apply a command."""
+
+
+class Conflict(RuntimeError):
+    """A command that the run's current state forbids (e.g. resuming a run that left its domain)."""
+
+
+@dataclass(frozen=True)
+class CheckpointInfo:
+    name: str
+    sha256: str
+    format: str
+    source: str  # 'models/' or 'upload'
+
+
+@dataclass(frozen=True)
+class Status:
+    """What the loop is doing, for the API and the scene's status line."""
+
+    state: str  # 'running' | 'paused' | 'out-of-domain' | 'stopped'
+    t: float
+    step: int
+    speed: float
+    rtf: float  # sim seconds per wall second over the last RTF_WINDOW_S of running
+    lag_s: float  # how far the sim is behind its schedule (wall seconds)
+    steps: int  # steps since the service started
+    missed_deadlines: int  # steps that finished after the next step was due
+    lag_resets: int  # times the loop gave up catching up and restarted its clock
+    step_ms: float  # mean compute time of one step (EMA)
+    trajectory: str
+    seed: int
+    preset: str
+    ude_enabled: bool
+    checkpoint: CheckpointInfo
+    reason: str | None
+    warnings: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Published:
+    """One consistent view of the run: the loop's snapshot, the status and the disturbances."""
+
+    version: int
+    snapshot: dict[str, Any]
+    status: Status
+    disturbances: tuple[tuple[int, Disturbance], ...]  # the ones added while it flies
+    base_disturbance: DisturbanceParams  # the preset's constant and noise
+    run_id: int  # bumps on reset, so readers know the traces restarted
+
+
+@dataclass
+class _Clock:
+    """Schedule of the real-time loop: step n since ``anchor`` is due at anchor + n * period."""
+
+    period: float
+    anchor: float = 0.0
+    n: int = 0
+    samples: collections.deque = field(default_factory=collections.deque)  # (wall, sim t)
+
+    def rebase(self, now: float) -> None:
+        self.anchor, self.n = now, 0
+        self.samples.clear()
+
+    def due(self) -> float:
+        return self.anchor + self.n * self.period
+
+    def rtf(self) -> float:
+        if len(self.samples) < 2:
+            return 0.0
+        (w0, s0), (w1, s1) = self.samples[0], self.samples[-1]
+        return (s1 - s0) / (w1 - w0) if w1 > w0 else 0.0
+
+
+class Runner:
+    """Steps ``loop`` at dt against the wall clock in its own thread.
+
+    speed: sim seconds per wall second. max_lag_s: past this much delay the loop stops
+    trying to catch up and restarts its clock (counted in ``lag_resets``).
+    """
+
+    def __init__(
+        self,
+        loop: ClosedLoop,
+        *,
+        checkpoint: CheckpointInfo,
+        speed: float = 1.0,
+        trace_capacity: int = TRACE_CAPACITY,
+        max_lag_s: float = 0.5,
+        warnings: tuple[str, ...] = (),
+    ) -> None:
+        self._loop = loop
+        loop.reference.chunk = REFERENCE_CHUNK
+        self._checkpoint = checkpoint
+        self._trace_capacity = trace_capacity
+        self._traces = Traces(trace_capacity, loop.batch)
+        self._trace_lock = threading.Lock()
+        self._commands: queue.Queue[tuple[Callable[[], Any], Future]] = queue.Queue()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._speed = _check_speed(speed)
+        self._clock = _Clock(period=loop.params.dt / self._speed)
+        self._max_lag = max_lag_s
+        self._paused = False
+        self._steps = self._missed = self._lag_resets = 0
+        self._step_ms = 0.0
+        self._base_warnings = tuple(warnings)
+        self._version = 0
+        self._run_id = 0
+        self.latest = self._publish()
+
+    # ----- lifecycle -----
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="slungsim-sim", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+        # Whoever still waits on a command gets an answer instead of a hang.
+        while True:
+            try:
+                _, fut = self._commands.get_nowait()
+            except queue.Empty:
+                break
+            if fut.set_running_or_notify_cancel():
+                fut.set_exception(LoopNotRunning("the sim loop stopped"))
+        self.latest = self._publish(state="stopped")
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive() and not self._stop.is_set()
+
+    # ----- reading -----
+
+    @property
+    def trace_capacity(self) -> int:
+        return self._trace_capacity
+
+    def traces(self, *, since: float | None, signals: list[str]) -> dict[str, np.ndarray]:
+        """Rows with t > since of the named signals, scenario 0: t (N,), each (N, *shape)."""
+        with self._trace_lock:
+            a = self._traces.arrays(since=since, signals=signals)
+        return {k: v if k == "t" else v[:, 0] for k, v in a.items()}
+
+    # ----- commands: each runs in the sim thread between two steps -----
+
+    def call(self, fn: Callable[[], T], *, timeout: float = COMMAND_TIMEOUT_S) -> T:
+        """Run fn in the sim thread between steps and return its result (or raise its error)."""
+        if not self.running:
+            raise LoopNotRunning("the sim loop is not running")
+        fut: Future = Future()
+        self._commands.put((fn, fut))
+        try:
+            return fut.result(timeout)
+        except TimeoutError:
+            fut.cancel()
+            raise LoopNotRunning(f"the sim loop did not answer within {timeout} s") from None
+
+    def set_ude(self, enabled: bool) -> bool:
+        return self.call(lambda: self._loop.set_ude(enabled) or self._loop.ude_enabled)
+
+    def toggle_ude(self) -> bool:
+        return self.call(lambda: self._loop.set_ude(not self._loop.ude_enabled) or self._loop.ude_enabled)
+
+    def pause(self) -> None:
+        self.call(lambda: setattr(self, "_paused", True))
+
+    def resume(self) -> None:
+        def do() -> None:
+            if not bool(self._loop.state.alive[0]):
+                raise Conflict(f"the run left its domain ({self._loop.state.reason[0]}); reset to recover")
+            self._paused = False
+            self._clock.rebase(time.perf_counter())
+
+        self.call(do)
+
+    def set_speed(self, speed: float) -> float:
+        speed = _check_speed(speed)
+
+        def do() -> float:
+            self._speed = speed
+            self._clock.period = self._loop.params.dt / speed
+            self._clock.rebase(time.perf_counter())
+            return speed
+
+        return self.call(do)
+
+    def reset(self, *, trajectory: str | None = None, seed: int | None = None, x0: list[float] | None = None) -> None:
+        """Start over at t = 0, unpaused, with the added disturbances cleared and fresh traces."""
+        x = None if x0 is None else torch.tensor(x0, dtype=torch.float64)
+        traces = Traces(self._trace_capacity, self._loop.batch)  # allocated outside the sim thread
+
+        def do() -> None:
+            self._loop.reset(trajectory=trajectory, seed=seed, x0=x)  # ValueError: nothing changed
+            self._loop.reference.chunk = REFERENCE_CHUNK
+            self._loop.disturbances.clear()
+            with self._trace_lock:
+                self._traces = traces
+            self._paused = False
+            self._run_id += 1
+            self._clock.rebase(time.perf_counter())
+
+        self.call(do)
+
+    def add_disturbance(self, make: Callable[[float], Disturbance]) -> int:
+        """Add make(t_now): the item is built in the sim thread so it starts at the current sim time."""
+        return self.call(lambda: self._loop.disturbances.add(make(self._loop.state.t)))
+
+    def remove_disturbance(self, item_id: int) -> bool:
+        return self.call(lambda: self._loop.disturbances.remove(item_id))
+
+    def clear_disturbances(self) -> None:
+        self.call(self._loop.disturbances.clear)
+
+    def set_model(self, model: CCMModel, info: CheckpointInfo) -> None:
+        def do() -> None:
+            self._loop.set_model(model)
+            self._checkpoint = info
+
+        self.call(do)
+
+    # ----- the sim thread -----
+
+    def _run(self) -> None:
+        torch.set_num_threads(1)  # one core for the sim; intra-op threads only add overhead here
+        self._clock.rebase(time.perf_counter())
+        while not self._stop.is_set():
+            if self._paused:
+                self._wait_command(0.05)
+                continue
+            now = time.perf_counter()
+            due = self._clock.due()
+            if now < due:
+                self._wait_command(due - now)
+                continue
+            if not self._commands.empty():  # a loop behind schedule must still take commands
+                self._wait_command(0.0)
+                continue
+            if now - due > self._max_lag:
+                # Racing to catch up a long stall would fast-forward the sim; give the lag up.
+                self._lag_resets += 1
+                self._clock.rebase(now)
+                due = now
+            self._step(due)
+
+    def _step(self, due: float) -> None:
+        t0 = time.perf_counter()
+        rec = self._loop.step()
+        with self._trace_lock:
+            self._traces.append(rec)
+        t1 = time.perf_counter()
+        c = self._clock
+        c.n += 1
+        self._steps += 1
+        if t1 > due + c.period:
+            self._missed += 1
+        self._step_ms = (t1 - t0) * 1e3 if self._steps == 1 else 0.98 * self._step_ms + 0.02 * (t1 - t0) * 1e3
+        c.samples.append((t1, self._loop.state.t))
+        while c.samples and c.samples[0][0] < t1 - RTF_WINDOW_S:
+            c.samples.popleft()
+        if not bool(self._loop.state.alive[0]):
+            self._paused = True  # keep serving; reset recovers
+        self.latest = self._publish()
+
+    def _wait_command(self, timeout: float) -> None:
+        """Sleep up to timeout, waking at once to run a command."""
+        try:
+            fn, fut = self._commands.get(timeout=max(timeout, 0.0))
+        except queue.Empty:
+            return
+        if not fut.set_running_or_notify_cancel():
+            return
+        try:
+            result, error = fn(), None
+        except Exception as e:  # the caller gets it; the loop goes on
+            result, error = None, e
+        self.latest = self._publish()  # before answering: the caller's next read sees the change
+        if error is None:
+            fut.set_result(result)
+        else:
+            fut.set_exception(error)
+
+    def _publish(self, state: str | None = None) -> Published:
+        loop, s = self._loop, self._loop.state
+        alive = bool(s.alive[0])
+        if state is None:
+            state = "out-of-domain" if not alive else "paused" if self._paused else "running"
+        now = time.perf_counter()
+        running = state == "running"
+        rtf = self._clock.rtf() if running else 0.0
+        warnings = list(self._base_warnings)
+        if not alive:
+            warnings.append(f"left the domain: {s.reason[0]}; paused, reset to recover")
+        full_window = running and self._clock.samples and now - self._clock.anchor > RTF_WINDOW_S
+        if full_window and rtf < 0.99 * self._speed:
+            warnings.append(
+                f"behind real time: {rtf:.2f}x of the requested {self._speed:g}x"
+                f" (a step takes {self._step_ms:.1f} ms, the period is {self._clock.period * 1e3:.1f} ms)"
+            )
+        status = Status(
+            state=state,
+            t=s.t,
+            step=s.i,
+            speed=self._speed,
+            rtf=rtf,
+            lag_s=max(0.0, now - self._clock.due()) if running else 0.0,
+            steps=self._steps,
+            missed_deadlines=self._missed,
+            lag_resets=self._lag_resets,
+            step_ms=self._step_ms,
+            trajectory=loop.trajectory,
+            seed=loop.seed,
+            preset=loop.params.preset,
+            ude_enabled=loop.ude_enabled,
+            checkpoint=self._checkpoint,
+            reason=s.reason[0],
+            warnings=tuple(warnings),
+        )
+        self._version += 1
+        return Published(
+            version=self._version,
+            snapshot=loop.snapshot(0),
+            status=status,
+            disturbances=tuple(loop.disturbances.items.items()),
+            base_disturbance=loop.disturbances.base,
+            run_id=self._run_id,
+        )
+
+
+def _check_speed(speed: float) -> float:
+    lo, hi = SPEED_RANGE
+    if not lo <= speed <= hi:
+        raise ValueError(f"speed {speed} outside [{lo}, {hi}]")
+    return float(speed)
+
+
+__all__ = ["CheckpointInfo", "Conflict", "LoopNotRunning", "Published", "Runner", "Status"]
