@@ -1,0 +1,346 @@
+"""The REST control plane: FastAPI over a ``Runner``. Reads use the latest published snapshot;
+changes go through the runner's command queue. Bad input is a 4xx with the reason."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from pathlib import Path
+from typing import Any, AsyncIterator, Literal
+
+import numpy as np
+from fastapi import FastAPI, HTTPException, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import ValidationError
+from starlette.datastructures import Headers, UploadFile
+from starlette.formparsers import MultiPartException, MultiPartParser
+
+from sim_core.ccm.checkpoint import MAX_CHECKPOINT_BYTES, CheckpointError
+from sim_core.disturbance import ForceDisturbance, WindDisturbance
+from sim_core.traces import SIGNALS
+
+from server import checkpoints as ckpt
+from server.runner import Conflict, LoopNotRunning, Published, Runner
+from server.schemas import (
+    ActiveDisturbance,
+    Attitudes,
+    CheckpointEntry,
+    CheckpointList,
+    CheckpointLoaded,
+    CheckpointLoadRequest,
+    CheckpointOut,
+    DisturbanceAdded,
+    DisturbanceList,
+    DisturbanceRequest,
+    Errors,
+    Forces,
+    Health,
+    ResetRequest,
+    RunStatus,
+    SpeedRequest,
+    StateResponse,
+    UdeRequest,
+    UdeResponse,
+)
+
+DEFAULT_SIGNALS = ("payload_error", "ude_T_err", "ude_perp_err")
+_JSON_BODY_MAX = 64 * 1024
+_MULTIPART_OVERHEAD = 64 * 1024
+
+_CHECKPOINT_BODY = {
+    "required": True,
+    "content": {
+        "application/json": {"schema": CheckpointLoadRequest.model_json_schema()},
+        "multipart/form-data": {
+            "schema": {
+                "type": "object",
+                "properties": {"file": {"type": "string", "format": "binary"}},
+                "required": ["file"],
+            }
+        },
+    },
+}
+_TRACES_RESPONSES: dict[int | str, dict[str, Any]] = {
+    200: {
+        "description": "t (strictly increasing) and one array per signal; CSV with format=csv",
+        "content": {
+            "application/json": {"schema": {"type": "object", "additionalProperties": {"type": "array"}}},
+            "text/csv": {"schema": {"type": "string"}},
+        },
+    }
+}
+
+
+def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
+    """The API of one running service."""
+    app = FastAPI(
+        title="slungsim live service",
+        description="Three quadrotors and a slung payload under N-CCM + UDE, flying in real time.",
+        version="0.1.0",
+    )
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid(_request: Request, exc: RequestValidationError) -> JSONResponse:
+        # FastAPI's own handler echoes the input, which fails on NaN/inf (no such thing in JSON).
+        return JSONResponse({"detail": _finite(jsonable_encoder(exc.errors()))}, status_code=422)
+
+    def command(fn, *args, **kwargs):
+        """Run a runner command, turning its refusals into 4xx/503."""
+        try:
+            return fn(*args, **kwargs)
+        except Conflict as e:
+            raise HTTPException(409, str(e)) from None
+        except LoopNotRunning as e:
+            raise HTTPException(503, str(e)) from None
+        except ValueError as e:
+            raise HTTPException(400, str(e)) from None
+
+    @app.get("/health", response_model=Health)
+    async def health() -> Health:
+        st = runner.latest.status
+        return Health(sim=st.state, t=st.t)
+
+    @app.get("/state", response_model=StateResponse)
+    async def state() -> StateResponse:
+        return state_response(runner.latest)
+
+    @app.post("/pause", response_model=RunStatus)
+    def pause() -> RunStatus:
+        command(runner.pause)
+        return run_status(runner.latest)
+
+    @app.post("/resume", response_model=RunStatus, responses={409: {"description": "the run left its domain"}})
+    def resume() -> RunStatus:
+        command(runner.resume)
+        return run_status(runner.latest)
+
+    @app.post("/reset", response_model=RunStatus)
+    def reset(req: ResetRequest | None = None) -> RunStatus:
+        req = req or ResetRequest()
+        command(runner.reset, trajectory=req.trajectory, seed=req.seed, x0=req.x0)
+        return run_status(runner.latest)
+
+    @app.post("/speed", response_model=RunStatus)
+    def speed(req: SpeedRequest) -> RunStatus:
+        command(runner.set_speed, req.speed)
+        return run_status(runner.latest)
+
+    @app.post("/ude/toggle", response_model=UdeResponse)
+    def ude_toggle(req: UdeRequest | None = None) -> UdeResponse:
+        """No body: flip the UDE. {"enabled": bool}: set it."""
+        enabled = command(runner.toggle_ude) if req is None else command(runner.set_ude, req.enabled)
+        return UdeResponse(ude_enabled=enabled)
+
+    @app.post("/disturbance", response_model=DisturbanceAdded)
+    def add_disturbance(req: DisturbanceRequest) -> DisturbanceAdded:
+        item_id = command(runner.add_disturbance, req.build)
+        return DisturbanceAdded(id=item_id, active=active_disturbances(runner.latest))
+
+    @app.get("/disturbance", response_model=DisturbanceList)
+    async def list_disturbances() -> DisturbanceList:
+        return DisturbanceList(active=active_disturbances(runner.latest))
+
+    @app.delete("/disturbance", response_model=DisturbanceList, responses={404: {"description": "no such id"}})
+    def clear_disturbances(
+        id: int | None = Query(None, ge=1, le=2**62, description="remove only this one; default: all added"),
+    ) -> DisturbanceList:
+        """Remove the added disturbances (the preset's own constant and noise stay)."""
+        if id is None:
+            command(runner.clear_disturbances)
+        elif not command(runner.remove_disturbance, id):
+            raise HTTPException(404, f"no active disturbance with id {id}")
+        return DisturbanceList(active=active_disturbances(runner.latest))
+
+    @app.get("/traces", responses=_TRACES_RESPONSES)
+    def traces(
+        since: float | None = Query(None, ge=-1e7, le=1e7, description="only rows with t > since [s]"),
+        signals: str = Query(
+            ",".join(DEFAULT_SIGNALS), max_length=1000, description=f"comma-separated: {', '.join(SIGNALS)}"
+        ),
+        format: Literal["json", "csv"] = Query("json"),
+    ) -> Response:
+        """The ring buffer (10 min at 100 Hz) of the current run, scenario 0."""
+        names = parse_signals(signals)
+        data = runner.traces(since=since, signals=names)
+        if format == "csv":
+            return Response(traces_csv(data, names), media_type="text/csv")
+        return Response(traces_json(data), media_type="application/json")
+
+    @app.get("/checkpoints", response_model=CheckpointList)
+    def list_checkpoints() -> CheckpointList:
+        active = runner.latest.status.checkpoint
+        entries = [
+            CheckpointEntry(**c, active=active.source == "models/" and c["name"] == active.name)
+            for c in ckpt.list_checkpoints(models_dir)
+        ]
+        return CheckpointList(
+            checkpoints=entries,
+            default=ckpt.default_name(models_dir)[0],
+            active=CheckpointOut(**vars(active)),
+            max_upload_bytes=MAX_CHECKPOINT_BYTES,
+        )
+
+    @app.post(
+        "/checkpoints/load",
+        response_model=CheckpointLoaded,
+        openapi_extra={"requestBody": _CHECKPOINT_BODY},
+        responses={400: {"description": "refused checkpoint"}, 404: {}, 413: {}, 415: {}},
+    )
+    async def load_checkpoint(request: Request) -> CheckpointLoaded:
+        """{"name": ...} loads models/NAME; a multipart upload in field ``file`` loads that file.
+        The controller swaps between two steps; a refused file leaves it untouched."""
+        kind = request.headers.get("content-type", "").split(";")[0].strip().lower()
+        if kind == "application/json":
+            name = parse_name(await read_capped(request, _JSON_BODY_MAX))
+            model, info = await run_in_threadpool(loading, ckpt.load_named, models_dir, name)
+        elif kind == "multipart/form-data":
+            data, filename = await read_upload(request)
+            model, info = await run_in_threadpool(loading, ckpt.load_upload, data, filename)
+        else:
+            raise HTTPException(415, "send application/json {\"name\": ...} or multipart/form-data with field 'file'")
+        await run_in_threadpool(command, runner.set_model, model, info)
+        return CheckpointLoaded(active=CheckpointOut(**vars(info)))
+
+    return app
+
+
+# ----- helpers -----
+
+
+def run_status(p: Published) -> RunStatus:
+    st = p.status
+    fields = {k: v for k, v in vars(st).items() if k not in ("checkpoint", "warnings")}
+    return RunStatus(**fields, checkpoint=CheckpointOut(**vars(st.checkpoint)), warnings=list(st.warnings))
+
+
+def state_response(p: Published) -> StateResponse:
+    s = p.snapshot
+    forces = errors = None
+    if "zeta_cmd" in s:
+        forces = Forces(**{k: s[k] for k in Forces.model_fields})
+        errors = Errors(**{k: s[k] for k in Errors.model_fields})
+    return StateResponse(
+        **run_status(p).model_dump(),
+        x=s["x"],
+        x_ref=s["x_ref"],
+        payload_pos=s["payload_pos"],
+        payload_ref=s["payload_ref"],
+        drone_pos=s["drone_pos"],
+        attitudes=Attitudes(quaternions=s["quaternions"], body_rates=s["body_rates"]),
+        forces=forces,
+        errors=errors,
+        disturbances=active_disturbances(p),
+    )
+
+
+def active_disturbances(p: Published) -> list[ActiveDisturbance]:
+    """The preset's constant and base noise, then what requests added."""
+    t, dist = p.status.t, p.base_disturbance
+    out = [ActiveDisturbance(id=None, source="preset", kind="constant", params={"delta": list(dist.constant)}, scale_now=1.0)]
+    if dist.noise.kind != "none":
+        on = dist.noise.off_at is None or t < dist.noise.off_at
+        out.append(
+            ActiveDisturbance(id=None, source="preset", kind="noise", params=dist.noise.model_dump(), scale_now=float(on))
+        )
+    for item_id, d in p.disturbances:
+        kind = "force" if isinstance(d, ForceDisturbance) else "wind" if isinstance(d, WindDisturbance) else "noise"
+        params = d.model_dump(exclude={"kind"})
+        out.append(ActiveDisturbance(id=item_id, source="request", kind=kind, params=params, scale_now=d.envelope(t)))
+    return out
+
+
+def _finite(obj: Any) -> Any:
+    """obj with every NaN/inf float replaced by its name as a string."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return str(obj)
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def parse_signals(spec: str) -> list[str]:
+    names = [s.strip() for s in spec.split(",")]
+    unknown = [n for n in names if n not in SIGNALS]
+    if unknown:
+        raise HTTPException(400, f"unknown signal(s) {', '.join(map(repr, unknown))}; known: {', '.join(SIGNALS)}")
+    return list(dict.fromkeys(names))
+
+
+def _jsonable(a: np.ndarray) -> Any:
+    if np.isfinite(a).all():
+        return a.tolist()
+    return np.where(np.isfinite(a), a, None).tolist()  # JSON has no NaN: null instead
+
+
+def traces_json(data: dict[str, np.ndarray]) -> bytes:
+    return json.dumps({k: _jsonable(v) for k, v in data.items()}, separators=(",", ":")).encode()
+
+
+def traces_csv(data: dict[str, np.ndarray], names: list[str]) -> str:
+    cols, header = [data["t"][:, None]], ["t"]
+    for n in names:
+        v = data[n].reshape(len(data["t"]), -1)
+        cols.append(v)
+        header += [n] if data[n].ndim == 1 else [f"{n}_{i}" for i in range(v.shape[1])]
+    buf = io.StringIO()
+    np.savetxt(buf, np.concatenate(cols, 1), delimiter=",", fmt="%.10g", header=",".join(header), comments="")
+    return buf.getvalue()
+
+
+def loading(fn, *args):
+    """Run a checkpoint loader, turning its refusals into 4xx."""
+    try:
+        return fn(*args)
+    except ckpt.BadCheckpointName as e:
+        raise HTTPException(400, str(e)) from None
+    except ckpt.CheckpointNotFound as e:
+        raise HTTPException(404, str(e)) from None
+    except CheckpointError as e:
+        raise HTTPException(400, str(e)) from None
+
+
+def parse_name(body: bytes) -> str:
+    try:
+        return CheckpointLoadRequest.model_validate_json(body).name
+    except ValidationError as e:
+        raise HTTPException(422, e.errors(include_url=False, include_context=False, include_input=False)) from None
+
+
+async def read_capped(request: Request, limit: int) -> bytes:
+    """The request body, refusing (413) anything over limit bytes without reading it all."""
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit:
+        raise HTTPException(413, f"request body of {declared} bytes is over the {limit}-byte limit")
+    chunks, size = [], 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit:
+            raise HTTPException(413, f"request body is over the {limit}-byte limit")
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+async def read_upload(request: Request) -> tuple[bytes, str | None]:
+    body = await read_capped(request, MAX_CHECKPOINT_BYTES + _MULTIPART_OVERHEAD)
+
+    async def once() -> AsyncIterator[bytes]:
+        yield body
+
+    try:
+        form = await MultiPartParser(Headers(raw=request.headers.raw), once(), max_files=1, max_fields=8).parse()
+    except MultiPartException as e:
+        raise HTTPException(400, f"bad multipart body: {e.message}") from None
+    part = form.get("file")
+    if not isinstance(part, UploadFile):
+        raise HTTPException(422, "multipart upload needs the checkpoint file in field 'file'")
+    data = await part.read()
+    if len(data) > MAX_CHECKPOINT_BYTES:
+        raise HTTPException(413, f"{len(data)} bytes is over the {MAX_CHECKPOINT_BYTES}-byte checkpoint limit")
+    return data, part.filename
+

@@ -1,0 +1,101 @@
+"""The shipped checkpoints in models/: listing, name checks and loading (via sim_core only).
+
+A request names a checkpoint by its file name; anything that could reach outside models/
+(separators, '..', absolute paths, links pointing elsewhere) is refused before the disk is read.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from sim_core.ccm.checkpoint import MAX_CHECKPOINT_BYTES, CheckpointError, load_checkpoint
+from sim_core.ccm.model import CCMModel
+
+from server.runner import CheckpointInfo
+
+MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+DEFAULT_NAME = "ccm_default.pt"
+FALLBACK_NAME = "acc2026_authors.pt"
+SUFFIX = ".pt"
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,127}")
+_CARD_MAX_BYTES = 64 * 1024
+
+
+class CheckpointNotFound(LookupError):
+    """No such checkpoint in models/."""
+
+
+class BadCheckpointName(ValueError):
+    """A name that is not a plain file name in models/."""
+
+
+def check_name(name: str) -> str:
+    """The file name for ``name`` ('.pt' added when missing); raises BadCheckpointName."""
+    if "/" in name or "\\" in name or ".." in name:
+        raise BadCheckpointName(f"{name!r} points outside models/: give a plain file name such as {FALLBACK_NAME!r}")
+    if not _NAME.fullmatch(name):
+        raise BadCheckpointName(
+            f"{name!r} is not a checkpoint name: 1-128 letters, digits, '_', '-', '.', starting with a letter or digit"
+        )
+    return name if name.endswith(SUFFIX) else name + SUFFIX
+
+
+def resolve(models_dir: Path, name: str) -> Path:
+    """Path of checkpoint ``name`` inside models_dir; raises BadCheckpointName or CheckpointNotFound."""
+    file_name = check_name(name)
+    root = models_dir.resolve()
+    path = (root / file_name).resolve()
+    if path.parent != root:  # a link in models/ that leads elsewhere
+        raise BadCheckpointName(f"{name!r} resolves outside models/")
+    if not path.is_file():
+        known = ", ".join(c["name"] for c in list_checkpoints(models_dir)) or "none"
+        raise CheckpointNotFound(f"no checkpoint {file_name!r} in models/ (available: {known})")
+    return path
+
+
+def list_checkpoints(models_dir: Path) -> list[dict]:
+    """name, size and the model card's description of every .pt file in models_dir."""
+    out = []
+    for p in sorted(models_dir.glob(f"*{SUFFIX}")):
+        if not p.is_file() or not _NAME.fullmatch(p.name):
+            continue
+        out.append({"name": p.name, "size_bytes": p.stat().st_size, "description": _card_description(p)})
+    return out
+
+
+def _card_description(path: Path) -> str | None:
+    card = path.with_suffix(".json")
+    try:
+        if card.stat().st_size > _CARD_MAX_BYTES:
+            return None
+        d = json.loads(card.read_text())
+    except (OSError, ValueError):
+        return None
+    desc = d.get("description") if isinstance(d, dict) else None
+    return desc if isinstance(desc, str) else None
+
+
+def default_name(models_dir: Path) -> tuple[str, str | None]:
+    """The checkpoint ``serve`` flies without --checkpoint, and a warning when it is the fallback."""
+    if (models_dir / DEFAULT_NAME).is_file():
+        return DEFAULT_NAME, None
+    return FALLBACK_NAME, f"models/{DEFAULT_NAME} not found; flying the fallback {FALLBACK_NAME}"
+
+
+def load_named(models_dir: Path, name: str) -> tuple[CCMModel, CheckpointInfo]:
+    """Load models_dir/name; raises BadCheckpointName, CheckpointNotFound or CheckpointError."""
+    path = resolve(models_dir, name)
+    model, info = load_checkpoint(path, max_bytes=MAX_CHECKPOINT_BYTES)
+    return model, CheckpointInfo(name=path.name, sha256=info["sha256"], format=info["format"], source="models/")
+
+
+def load_upload(data: bytes, filename: str | None) -> tuple[CCMModel, CheckpointInfo]:
+    """Load uploaded bytes; raises CheckpointError with the reason."""
+    shown = Path(filename or "upload").name[:128] or "upload"
+    try:
+        model, info = load_checkpoint(data, max_bytes=MAX_CHECKPOINT_BYTES)
+    except CheckpointError as e:  # name the file the user sent, not sim_core's "<upload>"
+        raise CheckpointError(str(e).replace("<upload>", repr(shown), 1)) from None
+    return model, CheckpointInfo(name=shown, sha256=info["sha256"], format=info["format"], source="upload")
