@@ -1,0 +1,323 @@
+"""The viser scene and GUI panel: draws the latest published snapshot at >= 30 Hz and turns
+GUI controls into runner commands. Shared by every connected browser."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import viser
+from viser import uplot
+
+from sim_core.ccm.checkpoint import CheckpointError
+from sim_core.disturbance import WindDisturbance
+from sim_core.reference import OMEGA, TRAJECTORIES, payload_path
+
+from server import checkpoints as ckpt
+from server.runner import Conflict, LoopNotRunning, Published, Runner
+
+ASSETS = Path(__file__).resolve().parents[1] / "web_assets"
+FORCE_SCALE = 0.25  # m of arrow per N
+TRAIL_POINTS = 300
+TRAIL_EVERY_S = 0.1  # sim time between trail points
+CHART_WINDOW_S = 30.0
+CHART_POINTS = 300
+GUI_EVERY_S = 0.25  # status line, charts and control sync
+GUST_MS = 8.0
+GUST_S = (2.0, 0.5)  # duration, ramp
+DRONE_COLORS = ((230, 80, 60), (60, 170, 90), (70, 110, 230))
+
+
+def load_obj(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Triangles of each object ('o') of a Wavefront OBJ: name -> (vertices (V, 3), faces (F, 3))."""
+    verts: list[list[float]] = []
+    faces: dict[str, list[list[int]]] = {}
+    current = "default"
+    for line in path.read_text().splitlines():
+        head, _, rest = line.partition(" ")
+        if head == "v":
+            verts.append([float(v) for v in rest.split()[:3]])
+        elif head == "o":
+            current = rest.strip()
+        elif head == "f":
+            faces.setdefault(current, []).append([int(i.split("/")[0]) - 1 for i in rest.split()[:3]])
+    v = np.asarray(verts, dtype=np.float32)
+    out = {}
+    for name, f in faces.items():
+        f = np.asarray(f, dtype=np.int64)
+        used = np.unique(f)  # keep each object's own vertices only
+        out[name] = (v[used], np.searchsorted(used, f).astype(np.uint32))
+    return out
+
+
+def reference_segments(trajectory: str, n: int = 400) -> np.ndarray:
+    """One period of the payload's reference path as line segments (n, 2, 3)."""
+    t = torch.linspace(0.0, 2 * math.pi / OMEGA, n + 1, dtype=torch.float64)
+    p = payload_path(trajectory, t)[0].numpy()
+    return np.stack([p[:-1], p[1:]], 1)
+
+
+class Scene:
+    """Scene nodes + GUI over ``runner``; ``start()`` launches the drawing thread."""
+
+    def __init__(self, server: viser.ViserServer, runner: Runner, *, models_dir: Path, rate_hz: float = 30.0) -> None:
+        self.server, self.runner, self.models_dir = server, runner, models_dir
+        self.period = 1.0 / rate_hz
+        self.frames = 0  # scene updates sent
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._drawn_version = -1
+        self._trail: list[np.ndarray] = []
+        self._trail_run = -1
+        self._trail_t = -math.inf
+        self._trajectory = ""
+        self._wind_id: int | None = None
+        self._build_scene()
+        self._build_gui()
+
+    # ----- lifecycle -----
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="slungsim-scene", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+
+    def _run(self) -> None:
+        next_frame = next_gui = time.perf_counter()
+        while not self._stop.is_set():
+            p = self.runner.latest
+            if p.version != self._drawn_version:
+                self._draw(p)
+            now = time.perf_counter()
+            if now >= next_gui:
+                self._update_gui(p)
+                next_gui = now + GUI_EVERY_S
+            next_frame += self.period
+            self._stop.wait(max(0.0, next_frame - time.perf_counter()))
+            next_frame = max(next_frame, time.perf_counter() - self.period)  # no burst after a stall
+
+    # ----- 3D scene -----
+
+    def _build_scene(self) -> None:
+        sc = self.server.scene
+        sc.set_up_direction("+z")
+        self.server.initial_camera.position = (-3.5, -6.0, 3.5)
+        self.server.initial_camera.look_at = (0.0, 0.0, 0.3)
+        sc.add_grid("/ground", width=10.0, height=8.0, cell_size=0.5, position=(0.0, 0.0, -0.6))
+        self.ref_path = sc.add_line_segments("/reference/path", np.zeros((1, 2, 3)), (150, 150, 150), thickness=0.012)
+        self.ref_point = sc.add_icosphere("/reference/point", radius=0.05, color=(40, 200, 80), opacity=0.6)
+        self.payload = sc.add_icosphere("/payload", radius=0.07, color=(240, 150, 30))
+        self.cables = sc.add_line_segments("/cables", np.zeros((3, 2, 3)), (40, 40, 40), thickness=0.008)
+        self.trail = sc.add_line_segments("/payload_trail", np.zeros((1, 2, 3)), (240, 150, 30), thickness=0.01)
+        parts = load_obj(ASSETS / "quadrotor.obj")
+        self.drones = []
+        for j, color in enumerate(DRONE_COLORS):
+            frame = sc.add_frame(f"/drones/d{j + 1}", show_axes=False)
+            v, f = parts["frame"]
+            sc.add_mesh_simple(f"/drones/d{j + 1}/frame", v, f, color=(60, 60, 60), side="double")
+            v, f = parts["rotors"]
+            sc.add_mesh_simple(f"/drones/d{j + 1}/rotors", v, f, color=color, opacity=0.8, side="double")
+            self.drones.append(frame)
+        arrow = {"shaft_radius": 0.008, "head_radius": 0.022, "head_length": 0.05}
+        self.dist_arrows = sc.add_arrows("/forces/disturbance", np.zeros((4, 2, 3)), (220, 30, 30), **arrow)
+        self.ude_arrows = sc.add_arrows("/forces/ude_estimate", np.zeros((4, 2, 3)), (30, 90, 230), **arrow)
+        self.domain_label = sc.add_label("/status_label", "", position=(0.0, 0.0, 1.4), visible=False)
+
+    def _draw(self, p: Published) -> None:
+        s = p.snapshot
+        payload = np.asarray(s["payload_pos"])
+        if p.status.trajectory != self._trajectory:
+            self._trajectory = p.status.trajectory
+            self.ref_path.points = reference_segments(self._trajectory)
+        self._extend_trail(p, payload)
+        with self.server.atomic():  # a browser never sees drones moved but cables not
+            self.payload.position = payload
+            self.ref_point.position = np.asarray(s["payload_ref"])
+            if s["drone_pos"] is not None:
+                drones = np.asarray(s["drone_pos"])
+                for frame, pos, q in zip(self.drones, drones, s["quaternions"]):
+                    frame.position, frame.wxyz = pos, np.asarray(q)
+                self.cables.points = np.stack([np.repeat(payload[None], 3, 0), drones], 1)
+                if "delta" in s:
+                    self._draw_forces(s, payload, drones)
+            if len(self._trail) > 1:
+                pts = np.asarray(self._trail)
+                self.trail.points = np.stack([pts[:-1], pts[1:]], 1)
+            if self.domain_label.visible == s["alive"]:  # only on change: it rarely does
+                self.domain_label.text = f"left the domain: {s['reason']}" if not s["alive"] else ""
+                self.domain_label.visible = not s["alive"]
+        self._drawn_version = p.version
+        self.frames += 1
+
+    def _draw_forces(self, s: dict, payload: np.ndarray, drones: np.ndarray) -> None:
+        bodies = np.concatenate([payload[None], drones], 0)  # (4, 3)
+        delta = np.asarray(s["delta"]).reshape(4, 3)
+        est = np.concatenate([np.asarray(s["ude_T_hat"])[None], np.asarray(s["ude_perp_hat"])], 0)
+        self.dist_arrows.points = np.stack([bodies, bodies + FORCE_SCALE * delta], 1)
+        self.ude_arrows.points = np.stack([bodies, bodies + FORCE_SCALE * est], 1)
+
+    def _extend_trail(self, p: Published, payload: np.ndarray) -> None:
+        if p.run_id != self._trail_run:
+            self._trail, self._trail_run, self._trail_t = [], p.run_id, -math.inf
+        if p.status.t - self._trail_t >= TRAIL_EVERY_S:
+            self._trail.append(payload)
+            self._trail_t = p.status.t
+            del self._trail[:-TRAIL_POINTS]
+
+    # ----- GUI panel -----
+
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        gui.configure_theme(control_width="medium", show_share_button=False)
+        self.status_md = gui.add_markdown("starting...")
+        with gui.add_folder("Run"):
+            self.trajectory = gui.add_dropdown("Trajectory", TRAJECTORIES, initial_value=self.runner.latest.status.trajectory, hint="changing it resets the run")
+            self.reset_btn = gui.add_button("Reset", hint="start over at t = 0; clears added disturbances")
+            self.pause_btn = gui.add_button("Pause")
+            self.speed = gui.add_slider("Speed", min=0.1, max=4.0, step=0.1, initial_value=self.runner.latest.status.speed)
+        with gui.add_folder("Controller"):
+            self.ude = gui.add_checkbox("UDE on", self.runner.latest.status.ude_enabled, hint="disturbance estimator compensation")
+            names = self._checkpoint_names()
+            active = self.runner.latest.status.checkpoint.name
+            self.checkpoint = gui.add_dropdown("Checkpoint", names, initial_value=active if active in names else names[0])
+        with gui.add_folder("Disturbances"):
+            self.wind_dir = gui.add_slider("Wind towards [deg]", min=0, max=359, step=1, initial_value=0, hint="0 = +x, 90 = +y")
+            self.wind_speed = gui.add_slider("Wind [m/s]", min=0.0, max=15.0, step=0.5, initial_value=0.0)
+            self.gust_btn = gui.add_button("Gust", hint=f"{GUST_MS:g} m/s for {GUST_S[0]:g} s in the wind direction")
+            self.clear_btn = gui.add_button("Clear disturbances")
+        with gui.add_folder("Charts"):
+            axes = ({"label": "t [s]"}, {"label": "[m]"})
+            scales = {"x": {"time": False, "auto": True}, "y": {"auto": True}}
+            self.err_chart = gui.add_uplot(
+                tuple(np.zeros(1) for _ in range(5)),
+                (
+                    uplot.Series(label="t"),
+                    uplot.Series(label="e_x", stroke="#d33", width=1.5),
+                    uplot.Series(label="e_y", stroke="#393", width=1.5),
+                    uplot.Series(label="e_z", stroke="#36c", width=1.5),
+                    uplot.Series(label="|e|", stroke="#222", width=2.0),
+                ),
+                title="payload position error [m]",
+                scales=scales,
+                axes=axes,
+                aspect=1.6,
+            )
+            self.ude_chart = gui.add_uplot(
+                tuple(np.zeros(1) for _ in range(5)),
+                (
+                    uplot.Series(label="t"),
+                    uplot.Series(label="T", stroke="#222", width=2.0),
+                    uplot.Series(label="perp 1", stroke="#d33", width=1.5),
+                    uplot.Series(label="perp 2", stroke="#393", width=1.5),
+                    uplot.Series(label="perp 3", stroke="#36c", width=1.5),
+                ),
+                title="UDE estimation error [N]",
+                scales=scales,
+                axes=({"label": "t [s]"}, {"label": "[N]"}),
+                aspect=1.6,
+            )
+        self._wire()
+
+    def _wire(self) -> None:
+        """GUI events -> runner commands. Events with no client are our own syncs: ignored."""
+
+        def on(handle, action, *, click: bool = False):
+            def cb(event: viser.GuiEvent) -> None:
+                if event.client is None:
+                    return
+                try:
+                    action()
+                except (Conflict, LoopNotRunning, ValueError, LookupError) as e:
+                    event.client.add_notification("Refused", str(e), color="red", auto_close_seconds=6.0)
+
+            (handle.on_click if click else handle.on_update)(cb)
+
+        r = self.runner
+        on(self.trajectory, lambda: r.reset(trajectory=self.trajectory.value))
+        on(self.reset_btn, lambda: r.reset(), click=True)
+        on(self.pause_btn, lambda: r.resume() if r.latest.status.state != "running" else r.pause(), click=True)
+        on(self.speed, lambda: r.set_speed(float(self.speed.value)))
+        on(self.ude, lambda: r.set_ude(bool(self.ude.value)))
+        on(self.checkpoint, self._load_checkpoint)
+        on(self.wind_dir, self._set_wind)
+        on(self.wind_speed, self._set_wind)
+        on(self.gust_btn, self._gust, click=True)
+        on(self.clear_btn, r.clear_disturbances, click=True)
+
+    def _wind_vector(self, speed: float) -> tuple[float, float, float]:
+        a = math.radians(float(self.wind_dir.value))
+        return (speed * math.cos(a), speed * math.sin(a), 0.0)
+
+    def _set_wind(self) -> None:
+        """Replace the steady wind of the panel (ramped, so dragging the slider stays smooth)."""
+        if self._wind_id is not None:
+            self.runner.remove_disturbance(self._wind_id)
+            self._wind_id = None
+        speed = float(self.wind_speed.value)
+        if speed > 0:
+            wind = self._wind_vector(speed)
+            self._wind_id = self.runner.add_disturbance(lambda t: WindDisturbance(wind_velocity=wind, start_t=t, ramp_s=1.0))
+
+    def _gust(self) -> None:
+        wind = self._wind_vector(GUST_MS)
+        dur, ramp = GUST_S
+        self.runner.add_disturbance(lambda t: WindDisturbance(wind_velocity=wind, start_t=t, duration_s=dur, ramp_s=ramp))
+
+    def _load_checkpoint(self) -> None:
+        try:
+            model, info = ckpt.load_named(self.models_dir, self.checkpoint.value)
+        except CheckpointError as e:
+            raise ValueError(str(e)) from None
+        self.runner.set_model(model, info)
+
+    def _checkpoint_names(self) -> list[str]:
+        return [c["name"] for c in ckpt.list_checkpoints(self.models_dir)] or [ckpt.FALLBACK_NAME]
+
+    def _update_gui(self, p: Published) -> None:
+        st = p.status
+        self.status_md.content = status_markdown(p)
+        # Show what the API or another browser changed (our own callbacks ignore these syncs).
+        self.ude.value = st.ude_enabled
+        self.pause_btn.label = "Pause" if st.state == "running" else "Resume"
+        self.speed.value = min(max(st.speed, 0.1), 4.0)
+        self.trajectory.value = st.trajectory
+        names = self._checkpoint_names()
+        if tuple(names) != tuple(self.checkpoint.options):
+            self.checkpoint.options = names
+        if st.checkpoint.source == "models/" and st.checkpoint.name in names:
+            self.checkpoint.value = st.checkpoint.name
+        if self._wind_id is not None and all(i != self._wind_id for i, _ in p.disturbances):
+            self._wind_id = None  # cleared elsewhere (API, reset)
+            self.wind_speed.value = 0.0
+        self._update_charts()
+
+    def _update_charts(self) -> None:
+        t_now = self.runner.latest.status.t
+        d = self.runner.traces(since=t_now - CHART_WINDOW_S, signals=["payload_error", "ude_T_err", "ude_perp_err"])
+        n = len(d["t"])
+        if n < 2:
+            return
+        k = slice(None, None, max(1, n // CHART_POINTS))
+        t, e = d["t"][k], d["payload_error"][k]
+        self.err_chart.data = (t, e[:, 0], e[:, 1], e[:, 2], np.linalg.norm(e, axis=1))
+        perp = d["ude_perp_err"][k]
+        self.ude_chart.data = (t, d["ude_T_err"][k], perp[:, 0], perp[:, 1], perp[:, 2])
+
+
+def status_markdown(p: Published) -> str:
+    st = p.status
+    lines = [
+        f"**t = {st.t:.2f} s** · {st.state} · RTF {st.rtf:.2f}× (speed {st.speed:g}×)",
+        f"missed deadlines {st.missed_deadlines} / {st.steps} steps · step {st.step_ms:.1f} ms",
+        f"checkpoint `{st.checkpoint.name}` · UDE **{'on' if st.ude_enabled else 'off'}** · {st.preset} · {st.trajectory}",
+    ]
+    lines += [f"⚠ {w}" for w in st.warnings]
+    return "  \n".join(lines)
