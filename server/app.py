@@ -1,0 +1,190 @@
+"""Wiring of the live service: sim runner + viser scene + FastAPI in one process, and ``serve``.
+
+``Service`` is what ``serve`` runs and what the tests start on free ports (port 0).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+import uvicorn
+import viser
+
+from sim_core.closed_loop import ClosedLoop
+from sim_core.params import preset as make_preset
+
+from server import checkpoints as ckpt
+from server.api import create_app
+from server.runner import Runner
+from server.scene import Scene
+
+START_TIMEOUT_S = 15.0
+
+
+def _bind(host: str, port: int) -> socket.socket:
+    """A listening socket; binding it here makes a busy port an error, not a silent move."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as e:
+        sock.close()
+        raise OSError(f"cannot listen on {host}:{port}: {e.strerror}") from None
+    sock.listen(128)
+    return sock
+
+
+def _check_free(host: str, port: int) -> None:
+    # viser silently moves to the next port when one is taken; refuse instead.
+    if port:
+        _bind(host, port).close()
+
+
+class Service:
+    """One simulation served over REST (api_port) and viser (viser_port); 0 picks free ports."""
+
+    def __init__(
+        self,
+        *,
+        host: str = "127.0.0.1",
+        api_port: int = 8000,
+        viser_port: int = 8080,
+        checkpoint: str | None = None,
+        trajectory: str = "figure8",
+        preset: str = "paper",
+        models_dir: Path = ckpt.MODELS_DIR,
+        speed: float = 1.0,
+    ) -> None:
+        self.host, self.models_dir = host, models_dir
+        warnings = []
+        if checkpoint is None:
+            checkpoint, fallback = ckpt.default_name(models_dir)
+            if fallback:
+                warnings.append(fallback)
+        params = make_preset(preset)
+        model, info = ckpt.load_named(models_dir, checkpoint)
+        loop = ClosedLoop(params, model, trajectory=trajectory)
+        self.runner = Runner(loop, checkpoint=info, speed=speed, warnings=tuple(warnings))
+        self._api_port, self._viser_port = api_port, viser_port
+        self.viser: viser.ViserServer | None = None
+        self.scene: Scene | None = None
+        self._http: uvicorn.Server | None = None
+        self._http_thread: threading.Thread | None = None
+        self._sock: socket.socket | None = None
+
+    @property
+    def api_url(self) -> str:
+        return f"http://{self.host}:{self._sock.getsockname()[1]}"
+
+    @property
+    def viser_url(self) -> str:
+        return f"http://{self.host}:{self.viser.get_port()}"
+
+    def start(self) -> Service:
+        """Fly at once, then open the scene and the API; returns when both accept connections."""
+        self._sock = _bind(self.host, self._api_port)
+        try:
+            _check_free(self.host, self._viser_port)
+            self.runner.start()
+            self.viser = viser.ViserServer(host=self.host, port=self._viser_port, label="slungsim", verbose=False)
+            self.scene = Scene(self.viser, self.runner, models_dir=self.models_dir)
+            self.scene.start()
+            app = create_app(self.runner, models_dir=self.models_dir)
+            # Access logs would cost the sim thread GIL time under load.
+            config = uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off")
+            self._http = uvicorn.Server(config)
+            self._http_thread = threading.Thread(
+                target=self._http.run, kwargs={"sockets": [self._sock]}, name="slungsim-http", daemon=True
+            )
+            self._http_thread.start()
+            deadline = time.monotonic() + START_TIMEOUT_S
+            while not self._http.started:
+                if not self._http_thread.is_alive() or time.monotonic() > deadline:
+                    raise RuntimeError("the HTTP server did not start")
+                time.sleep(0.02)
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def stop(self) -> None:
+        """Stop the API, the scene and the sim; both ports are free afterwards."""
+        if self._http is not None:
+            self._http.should_exit = True
+            if self._http_thread is not None:
+                self._http_thread.join(10.0)
+        if self.scene is not None:
+            self.scene.stop()
+        if self.viser is not None:
+            self.viser.stop()
+        self.runner.stop()
+        if self._sock is not None:
+            self._sock.close()
+
+    def __enter__(self) -> Service:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def serve(
+    *,
+    host: str = "127.0.0.1",
+    api_port: int = 8000,
+    viser_port: int = 8080,
+    checkpoint: str | None = None,
+    trajectory: str = "figure8",
+    preset: str = "paper",
+) -> int:
+    """Run the service until SIGINT/SIGTERM; exit code 0 on a clean stop, 2 when it cannot start."""
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame) -> None:
+        stop.set()
+        signal.signal(signum, signal.SIG_DFL)  # a second Ctrl-C ends it the hard way
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        svc = Service(
+            host=host, api_port=api_port, viser_port=viser_port, checkpoint=checkpoint, trajectory=trajectory, preset=preset
+        )
+        svc.start()
+    except (OSError, ValueError, LookupError, RuntimeError) as e:  # CheckpointError is a ValueError
+        print(f"slungsim serve: {e}", file=sys.stderr)
+        return 2
+    st = svc.runner.latest.status
+    print(f"slungsim: flying {st.trajectory} ({st.preset} preset) with {st.checkpoint.name}", flush=True)
+    for w in st.warnings:
+        print(f"slungsim: warning: {w}", flush=True)
+    print(f"  scene  {svc.viser_url}", flush=True)
+    print(f"  API    {svc.api_url}   (docs {svc.api_url}/docs)", flush=True)
+    print("  Ctrl-C stops", flush=True)
+    while not stop.wait(0.5):
+        pass
+    print("slungsim: stopping", flush=True)
+    svc.stop()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m server.app [serve options]`` until ``slungsim serve`` is wired in."""
+    from server.cli import add_parsers
+
+    parser = argparse.ArgumentParser(prog="python -m server.app")
+    sub = parser.add_subparsers(dest="command")
+    add_parsers(sub)
+    args = parser.parse_args(["serve", *(argv if argv is not None else sys.argv[1:])])
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

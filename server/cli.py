@@ -1,0 +1,43 @@
+"""``serve`` subcommand: ``add_parsers(subparsers)`` registers it (sim_core.cli wires it in)."""
+
+from __future__ import annotations
+
+import argparse
+
+from sim_core.params import PRESET_NAMES
+from sim_core.reference import TRAJECTORIES
+
+
+def _port(text: str) -> int:
+    port = int(text)
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"port {port} outside 0..65535")
+    return port
+
+
+def add_parsers(subparsers) -> None:
+    p = subparsers.add_parser(
+        "serve",
+        help="fly the closed loop in real time: viser scene + REST API",
+        description="One process: the sim flies figure-8 at once, the scene and the API print their URLs.",
+    )
+    p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--api-port", type=_port, default=8000, help="REST API port (0: any free one)")
+    p.add_argument("--viser-port", type=_port, default=8080, help="viser scene port (0: any free one)")
+    p.add_argument("--checkpoint", default=None, help="file name in models/ (default ccm_default.pt, else acc2026_authors.pt)")
+    p.add_argument("--trajectory", default="figure8", choices=TRAJECTORIES)
+    p.add_argument("--preset", default="paper", choices=PRESET_NAMES)
+    p.set_defaults(func=_serve)
+
+
+def _serve(args: argparse.Namespace) -> int:
+    from server.app import serve  # torch, viser and uvicorn load only for this command
+
+    return serve(
+        host=args.host,
+        api_port=args.api_port,
+        viser_port=args.viser_port,
+        checkpoint=args.checkpoint,
+        trajectory=args.trajectory,
+        preset=args.preset,
+    )
