@@ -28,16 +28,17 @@ def vee(S: torch.Tensor) -> torch.Tensor:
 
 
 def quat_to_rot(q: torch.Tensor) -> torch.Tensor:
-    """Rotation body -> inertial of a unit quaternion (w, x, y, z): (..., 4) -> (..., 3, 3)."""
+    """Rotation body -> inertial of a quaternion (w, x, y, z), normalised here: (..., 4) -> (..., 3, 3).
+
+    R = (w^2 - |v|^2) I + 2 v v^T + 2 w v^x, written with few ops for the hot path.
+    """
     q = q / q.norm(dim=-1, keepdim=True)
-    w, x, y, z = q.unbind(-1)
-    return torch.stack(
-        [
-            torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            torch.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            torch.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
+    w, v = q[..., :1], q[..., 1:]
+    eye = torch.eye(3, dtype=q.dtype, device=q.device)
+    return (
+        (w * w - (v * v).sum(-1, keepdim=True)).unsqueeze(-1) * eye
+        + 2 * v.unsqueeze(-1) * v.unsqueeze(-2)
+        + 2 * w.unsqueeze(-1) * hat(v)
     )
 
 
@@ -81,21 +82,18 @@ def desired_rotation(f_lc: torch.Tensor, psi: float = 0.0) -> tuple[torch.Tensor
 
 
 def rates_from_history(
-    R_d: torch.Tensor, R_prev: torch.Tensor, R_prev2: torch.Tensor, dt: float, step: int
+    R_d: torch.Tensor, R_prev: torch.Tensor, R_prev2: torch.Tensor, dt: float, valid: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """omega_d and its rate by backward differences over the last three desired rotations.
 
     omega_d,k = (R_k^T (R_k - R_{k-1}) / dt)^v and its rate is the difference of two such
-    values. Before enough history exists (step 0 for omega_d, steps 0-1 for its rate) each is
-    zero, as in the authors' code; that also spares the tracker a start-up kick.
+    values. valid (2,) holds 0/1 for "omega_d has history" (step >= 1) and "its rate has"
+    (step >= 2): before that each is zero, as in the authors' code, which also spares the
+    tracker a start-up kick. A tensor, not a branch, so one compiled step serves every step.
     """
     w_d = vee(R_d.transpose(-1, -2) @ (R_d - R_prev)) / dt
-    if step < 1:
-        return torch.zeros_like(w_d), torch.zeros_like(w_d)
-    if step < 2:
-        return w_d, torch.zeros_like(w_d)
     w_prev = vee(R_prev.transpose(-1, -2) @ (R_prev - R_prev2)) / dt
-    return w_d, (w_d - w_prev) / dt
+    return w_d * valid[0], (w_d - w_prev) * (valid[1] / dt)
 
 
 def agas_torque(

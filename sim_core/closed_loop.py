@@ -1,11 +1,8 @@
-"""The one stepping object: N-CCM -> UDE compensation -> attitude loop -> RK4, batched.
+"""The stateful closed loop: B scenarios on one reference, stepped by ``sim_core.step``.
 
-Two stagings of one step (``SimParams.attitude.staging``):
-- ``zoh`` (paper preset): a 100 Hz digital controller. The command (zeta_c, R_d, omega_d,
-  thrust) is computed at the step's start and held; payload, cables, quaternions and body
-  rates integrate together in one RK4 step, with the torque law evaluated at every stage.
-- ``per-stage`` (acc2026-code preset): the authors' order, reproduced for their traces
-  (``../shared/reference/README.md``, "How the authors' loop orders one step").
+It owns the run's state (``LoopState``), the reference stream, the disturbance set and the
+controller, checks the model's domain after every step and records traces. The server and the
+CLI only call ``step``, ``run``, ``reset``, ``set_ude``, ``set_model`` and ``snapshot``.
 """
 
 from __future__ import annotations
@@ -15,13 +12,13 @@ from dataclasses import dataclass, field
 
 import torch
 
-from sim_core import attitude as att
 from sim_core import dynamics, ude
 from sim_core.ccm.model import CCMModel
 from sim_core.disturbance import DisturbanceSet
 from sim_core.params import SimParams
 from sim_core.reference import ReferenceMode, ReferenceStream
-from sim_core.state import N_STATE, per_drone
+from sim_core.state import N_STATE
+from sim_core.step import Stepper, StepOut
 
 
 @dataclass
@@ -58,16 +55,17 @@ class StepRecord:
     ude_perp_err: torch.Tensor  # (B, 3)
 
 
-def _level(B: int, dtype) -> tuple[torch.Tensor, torch.Tensor]:
-    q = torch.zeros(B, 3, 4, dtype=dtype)
+def _level(B: int) -> tuple[torch.Tensor, torch.Tensor]:
+    q = torch.zeros(B, 3, 4, dtype=torch.float64)
     q[..., 0] = 1.0
-    return q, torch.zeros(B, 3, 3, dtype=dtype)
+    return q, torch.zeros(B, 3, 3, dtype=torch.float64)
 
 
 class ClosedLoop:
     """B closed-loop scenarios on one reference trajectory.
 
     x0: (B, 18) or (18,) initial state; default is the reference's initial state.
+    compile: run the step through ``torch.compile`` (faster per step, ~30 s to build once).
     """
 
     def __init__(
@@ -80,43 +78,42 @@ class ClosedLoop:
         x0: torch.Tensor | None = None,
         seed: int = 0,
         reference_mode: ReferenceMode = "rk4",
+        compile: bool = False,
     ) -> None:
         self.params = params
+        self.stepper = Stepper(params)
+        self._core = torch.compile(self.stepper, dynamic=False) if compile else self.stepper
         self.set_model(model)
         self.trajectory = trajectory
         self.reference_mode = reference_mode
         self.seed = seed
         self.batch = batch
         self.ude_enabled = params.ude.enabled
-        p = params.physical
-        self._J = torch.diag(torch.tensor(p.J, dtype=torch.float64))
-        self._J_inv = torch.linalg.inv(self._J)
-        self._mg = torch.tensor([0.0, 0.0, -p.m_q * p.g], dtype=torch.float64)  # m_j g_I
+        self.disturbances = DisturbanceSet(params.disturbance, params.physical, params.drag, seed=seed)
+        self.last_record: StepRecord | None = None
         self.reset(trajectory=trajectory, seed=seed, x0=x0)
 
     # ----- control of the run (the server calls these between steps) -----
 
     def reset(self, *, trajectory: str | None = None, seed: int | None = None, x0: torch.Tensor | None = None) -> None:
-        """Start over at t = 0 (keeps added disturbances; clear them through ``disturbances``)."""
-        self.trajectory = trajectory or self.trajectory
-        self.seed = self.seed if seed is None else seed
+        """Start over at t = 0. Added disturbances stay; the noise stream restarts from the seed.
+
+        Raises ValueError (and changes nothing) for an unknown trajectory or a bad x0.
+        """
+        trajectory = trajectory or self.trajectory
         p = self.params
-        self.reference = ReferenceStream(self.trajectory, p.physical, p.dt, mode=self.reference_mode)
-        old_items = getattr(self, "disturbances", None)
-        self.disturbances = DisturbanceSet(p.disturbance, p.physical, p.drag, seed=self.seed)
-        if old_items is not None:
-            self.disturbances.items = old_items.items
-            self.disturbances._ids = old_items._ids
-        x_ref0, _ = self.reference.at(0)
+        reference = ReferenceStream(trajectory, p.physical, p.dt, mode=self.reference_mode)
         if x0 is None:
-            x = x_ref0.expand(self.batch, N_STATE).clone()
+            x = reference.at(0)[0].expand(self.batch, N_STATE).clone()
         else:
             x = torch.as_tensor(x0, dtype=torch.float64)
             x = x.expand(self.batch, N_STATE).clone() if x.dim() == 1 else x.clone()
             check_initial_state(x, p)
-            self.batch = x.shape[0]
-        B = self.batch
-        q, w = _level(B, torch.float64)
+        self.trajectory, self.reference = trajectory, reference
+        self.seed = self.seed if seed is None else seed
+        self.disturbances.gen.manual_seed(self.seed)
+        self.batch = B = x.shape[0]
+        q, w = _level(B)
         self.state = LoopState(
             t=0.0,
             i=0,
@@ -128,6 +125,7 @@ class ClosedLoop:
             alive=torch.ones(B, dtype=torch.bool),
             reason=[None] * B,
         )
+        self.last_record = None
 
     def set_model(self, model: CCMModel) -> None:
         """Fly ``model``'s networks with the run's control bound f_b and saturation a (the
@@ -141,142 +139,58 @@ class ClosedLoop:
 
     # ----- one step -----
 
+    def _gates(self, i: int) -> torch.Tensor:
+        u = self.params.ude
+        return torch.tensor(
+            [float(self.ude_enabled), float(i >= u.start_step), float(i >= 1), float(i >= 2)], dtype=torch.float64
+        )
+
     def step(self) -> StepRecord:
         """Advance every live scenario by dt; dead ones stay frozen at their last good state."""
         s, p = self.state, self.params
-        P, dt = p.physical, p.dt
         x_ref, k_ref = self.reference.at(s.i)
         self.reference.forget_before(s.i)
         B = s.x.shape[0]
         x_ref_b, k_ref_b = x_ref.expand(B, N_STATE), k_ref.expand(B, 9)
         delta, _ = self.disturbances.sample(s.t, s.x)
-        lvec = dynamics.cable_vectors(s.x, P)
-        comp = ude.compensation(s.est, lvec, P, p.ude) if self.ude_enabled else torch.zeros_like(k_ref_b)
-
-        if p.attitude.staging == "per-stage":
-            out = self._step_per_stage(s, x_ref_b, k_ref_b, comp, delta)
-        else:
-            out = self._step_zoh(s, x_ref_b, k_ref_b, comp, delta)
-        x_new, q_new, w_new, R_d, k1, zeta_nn, zeta_c, applied = out
-
         est = s.est
-        if s.i >= p.ude.start_step:
-            if s.i == p.ude.start_step and p.ude.zero_initial_momentum:
-                est = ude.UDEState(est.delta_hat, ude.momentum(s.x, P), est.delta_T_hat)
-            est = ude.update(est, s.x, k1, applied, P, p.ude, dt)
-        dT_true, dperp_true = ude.effective_disturbance(delta, lvec, P.l)
-        perp_hat = ude.perp_estimates(est, lvec, P.l)
+        if s.i == p.ude.start_step and p.ude.zero_initial_momentum:
+            # the integral form's constant: delta_hat_T starts at 0, not at lambda_T p(0)
+            est = ude.UDEState(est.delta_hat, ude.momentum(s.x, p.physical), est.delta_T_hat)
+        out: StepOut = self._core(
+            self.model.feedback, s.alive, s.x, s.q, s.w, s.R_hist, est.delta_hat, est.integral, est.delta_T_hat,
+            x_ref_b, k_ref_b, delta, self._gates(s.i),
+        )
         rec = StepRecord(
             t=s.t,
             x=s.x,
             x_ref=x_ref_b,
-            zeta_nn=zeta_nn,
-            zeta_cmd=zeta_c,
-            zeta_applied=applied,
+            zeta_nn=out.zeta_nn,
+            zeta_cmd=out.zeta_cmd,
+            zeta_applied=out.zeta_applied,
             delta=delta,
             q=s.q,
             w=s.w,
-            ude_T_hat=est.delta_T_hat,
-            ude_perp_hat=perp_hat,
-            ude_T_err=(est.delta_T_hat - dT_true).norm(dim=-1),
-            ude_perp_err=(perp_hat - dperp_true).norm(dim=-1),
+            ude_T_hat=out.delta_T_hat,
+            ude_perp_hat=out.ude_perp_hat,
+            ude_T_err=out.ude_T_err,
+            ude_perp_err=out.ude_perp_err,
         )
-        self._commit(s, x_new, q_new, w_new, R_d, est)
+        self._commit(s, out)
         self.last_record = rec
         return rec
 
-    def _commit(self, s: LoopState, x, q, w, R_d, est) -> None:
-        P = self.params.physical
-        ok = s.alive & dynamics.in_domain(x, P) & torch.isfinite(q).flatten(1).all(-1) & torch.isfinite(w).flatten(1).all(-1)
-        newly_dead = s.alive & ~ok
-        for b in torch.nonzero(newly_dead).flatten().tolist():
-            s.reason[b] = domain_reason(x[b], P, s.t + self.params.dt)
-        k1, k2 = ok.view(-1, 1), ok.view(-1, 1, 1)
-        R_hist = torch.stack([R_d, s.R_hist[:, 0]], 1)
-        s.x = torch.where(k1, x, s.x)
-        s.q = torch.where(k2, q, s.q)
-        s.w = torch.where(k2, w, s.w)
-        s.R_hist = torch.where(ok.view(-1, 1, 1, 1, 1), R_hist, s.R_hist)
-        s.est = est.select(ok, s.est)
-        s.alive = ok
+    def _commit(self, s: LoopState, out: StepOut) -> None:
+        dead = s.alive & ~out.ok
+        if bool(dead.any()):
+            for b in torch.nonzero(dead).flatten().tolist():
+                s.reason[b] = domain_reason(out.x_try[b], self.params.physical, s.t + self.params.dt)
+        s.x, s.q, s.w, s.R_hist = out.x, out.q, out.w, out.R_hist
+        s.est = ude.UDEState(out.delta_hat, out.integral, out.delta_T_hat)
+        s.alive = out.ok
         s.i += 1
         s.t = s.i * self.params.dt
         self.disturbances.prune(s.t)
-
-    def _command(self, zeta_c: torch.Tensor, s: LoopState):
-        """Desired rotation, thrust and rates of each drone: (B, 3, 3, 3), (B, 3), (B, 3, 3) x 2."""
-        f_lc = per_drone(zeta_c) - self._mg
-        R_d, f = att.desired_rotation(f_lc)
-        w_d, wdot_d = att.rates_from_history(R_d, s.R_hist[:, 0], s.R_hist[:, 1], self.params.dt, s.i)
-        return R_d, f, w_d, wdot_d
-
-    def _applied(self, q: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
-        """zeta_j = R_j e3 f_j + m_j g_I: (B, 9)."""
-        return (att.quat_to_rot(q)[..., :, 2] * f.unsqueeze(-1) + self._mg).flatten(1)
-
-    def _attitude_derivs(self, q, w, R_d, w_d, wdot_d):
-        a = self.params.attitude
-        tau = att.agas_torque(att.quat_to_rot(q), w, R_d, w_d, wdot_d, self._J, a.b_r, a.b_omega)
-        return att.quat_deriv(q, w, a.quat_norm_gain), att.rate_deriv(w, tau, self._J, self._J_inv)
-
-    def _step_zoh(self, s: LoopState, x_ref, k_ref, comp, delta):
-        p, dt = self.params, self.params.dt
-        P = p.physical
-        zeta_nn = self.model.control(s.x, x_ref, k_ref)
-        zeta_c = zeta_nn + comp
-        if not p.attitude.enabled:
-            k1 = dynamics.xdot(s.x, zeta_c, delta, P)
-            x_new = _rk4_from(s.x, k1, dt, lambda x: dynamics.xdot(x, zeta_c, delta, P))
-            return x_new, s.q, s.w, s.R_hist[:, 0], k1, zeta_nn, zeta_c, zeta_c
-        R_d, f, w_d, wdot_d = self._command(zeta_c, s)
-
-        def deriv(y):
-            x, q, w = y
-            qd, wd = self._attitude_derivs(q, w, R_d, w_d, wdot_d)
-            return dynamics.xdot(x, self._applied(q, f), delta, P), qd, wd
-
-        y0 = (s.x, s.q, s.w)
-        k1 = deriv(y0)
-        k2 = deriv(_axpy(y0, 0.5 * dt, k1))
-        k3 = deriv(_axpy(y0, 0.5 * dt, k2))
-        k4 = deriv(_axpy(y0, dt, k3))
-        x_new, q_new, w_new = (a + dt * (b1 + 2 * b2 + 2 * b3 + b4) / 6 for a, b1, b2, b3, b4 in zip(y0, k1, k2, k3, k4))
-        return x_new, q_new, w_new, R_d, k1[0], zeta_nn, zeta_c, self._applied(s.q, f)
-
-    def _step_per_stage(self, s: LoopState, x_ref, k_ref, comp, delta):
-        p, dt = self.params, self.params.dt
-        P = p.physical
-        e = s.x - x_ref
-        first: dict = {}
-
-        def stage(xs):
-            if p.controller.error_hold:
-                zeta_nn = self.model.feedback(xs, xs - e, error=e) + k_ref
-            else:
-                zeta_nn = self.model.control(xs, x_ref, k_ref)
-            zeta_c = zeta_nn + comp
-            if p.attitude.enabled:
-                R_d, f, w_d, wdot_d = self._command(zeta_c, s)
-                q_new, w_new = self._attitude_substep(s.q, s.w, R_d, w_d, wdot_d)
-                applied = self._applied(q_new, f)
-            else:
-                R_d, q_new, w_new, applied = s.R_hist[:, 0], s.q, s.w, zeta_c
-            if not first:
-                first.update(q=q_new, w=w_new, R_d=R_d, zeta_nn=zeta_nn, zeta_c=zeta_c, applied=applied)
-            return dynamics.xdot(xs, applied, delta, P)
-
-        k1 = stage(s.x)
-        x_new = _rk4_from(s.x, k1, dt, stage)
-        return x_new, first["q"], first["w"], first["R_d"], k1, first["zeta_nn"], first["zeta_c"], first["applied"]
-
-    def _attitude_substep(self, q, w, R_d, w_d, wdot_d):
-        """The authors' rotation update: torque at the step's start, then RK4 of the rate with
-        that torque and of the quaternion with the old rate."""
-        a, dt = self.params.attitude, self.params.dt
-        tau = att.agas_torque(att.quat_to_rot(q), w, R_d, w_d, wdot_d, self._J, a.b_r, a.b_omega)
-        w_new = _rk4_from(w, None, dt, lambda v: att.rate_deriv(v, tau, self._J, self._J_inv))
-        q_new = _rk4_from(q, None, dt, lambda v: att.quat_deriv(v, w, a.quat_norm_gain))
-        return q_new, w_new
 
     def snapshot(self, b: int = 0) -> dict:
         """Plain-number view of scenario b for displays: the current state, and the forces of the
@@ -333,25 +247,14 @@ class ClosedLoop:
         return tr
 
 
-def _axpy(y, a, k):
-    return tuple(yi + a * ki for yi, ki in zip(y, k))
-
-
-def _rk4_from(x: torch.Tensor, k1: torch.Tensor | None, dt: float, deriv) -> torch.Tensor:
-    """RK4 of an autonomous deriv(x); k1 may be given when the caller already has it."""
-    k1 = deriv(x) if k1 is None else k1
-    k2 = deriv(x + 0.5 * dt * k1)
-    k3 = deriv(x + 0.5 * dt * k2)
-    k4 = deriv(x + dt * k3)
-    return x + dt * (k1 + 2 * k2 + 2 * k3 + k4) / 6
-
-
 def domain_reason(x: torch.Tensor, p, t: float) -> str:
     """Why a state (18,) is outside the model's domain, in words."""
     if not bool(torch.isfinite(x).all()):
         return f"state became NaN/inf at t = {t:.2f} s"
     r = x[3:9].view(3, 2).norm(dim=-1)
     j = int(r.argmax())
+    if float(r[j]) < p.l * (1 - 1e-6):
+        return f"a drone's attitude became NaN/inf at t = {t:.2f} s"
     return f"cable {j + 1} reached |r| = {float(r[j]):.3f} m >= l = {p.l} m at t = {t:.2f} s (cable no longer below its drone)"
 
 

@@ -96,6 +96,7 @@ class DisturbanceSet:
         self.items: dict[int, Disturbance] = {}
         self._ids = itertools.count(1)
         self.gen = torch.Generator().manual_seed(seed)
+        self._constant = torch.tensor(base.constant, dtype=torch.float64)
 
     def add(self, item: Disturbance) -> int:
         i = next(self._ids)
@@ -116,11 +117,11 @@ class DisturbanceSet:
     def sample(self, t: float, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(delta (B, 12), wind (3,)) at time t for states x (B, 18)."""
         B = x.shape[0]
-        delta = torch.tensor(self.base.constant, dtype=x.dtype).expand(B, N_DIST).clone()
+        delta = self._constant.to(x.dtype).expand(B, N_DIST).clone()
         n = self.base.noise
         if n.kind != "none" and (n.off_at is None or t < n.off_at):
             delta += noise_sample(n, (B, N_DIST), self.gen, x.dtype)
-        wind = torch.zeros(3, dtype=x.dtype)
+        wind = None
         for d in self.items.values():
             s = d.envelope(t)
             if s == 0.0:
@@ -130,9 +131,10 @@ class DisturbanceSet:
                 for row in _TARGET_ROWS[d.target]:
                     delta[:, 3 * row : 3 * row + 3] += f
             elif isinstance(d, WindDisturbance):
-                wind = wind + s * torch.tensor(d.wind_velocity, dtype=x.dtype)
+                w = s * torch.tensor(d.wind_velocity, dtype=x.dtype)
+                wind = w if wind is None else wind + w
             elif d.noise.off_at is None or t < d.noise.off_at:
                 delta += s * noise_sample(d.noise, (B, N_DIST), self.gen, x.dtype)
-        if bool(wind.any()):
-            delta += drag_forces(x, wind, self.physical, self.drag)
-        return delta, wind
+        if wind is None:
+            return delta, torch.zeros(3, dtype=x.dtype)
+        return delta + drag_forces(x, wind, self.physical, self.drag), wind

@@ -8,7 +8,7 @@ from __future__ import annotations
 import torch
 
 from sim_core.params import PhysicalParams
-from sim_core.state import N_DRONES, cable_proj, cable_vel, payload_pos, payload_vel
+from sim_core.state import N_DRONES, cable_proj, cable_vel, payload_pos, payload_vel, per_drone
 
 
 class DomainError(RuntimeError):
@@ -102,7 +102,32 @@ def control_affine(x: torch.Tensor, p: PhysicalParams) -> tuple[torch.Tensor, to
 
 
 def xdot(x: torch.Tensor, zeta: torch.Tensor, delta: torch.Tensor, p: PhysicalParams) -> torch.Tensor:
-    """Closed-form right-hand side: x (B, 18), zeta (B, 9), delta (B, 12) -> (B, 18)."""
+    """xdot = f + G zeta + G_delta delta by the cable tensions (the simulator's hot path).
+
+    Newton's laws with ideal cables give the same motion as the Kane's-method matrices with
+    a 3x3 solve instead of a 9x9 one: drone j feels F_j - T_j n_j, the payload
+    m_p g_I + delta_p + sum_j T_j n_j, and each cable keeps its length,
+    l_j . (a_qj - a_p) = -|dl_j/dt|^2. x (B, 18), zeta (B, 9), delta (B, 12) -> (B, 18).
+    """
+    r, v = cable_proj(x), cable_vel(x)
+    z = cable_height(r, p.l)
+    zd = -(r * v).sum(-1) / z
+    lvec = torch.cat([r, z.unsqueeze(-1)], -1)  # (B, 3, 3)
+    ldot2 = (v * v).sum(-1) + zd * zd  # |dl_j/dt|^2, (B, 3)
+    n = lvec / p.l
+    F = per_drone(zeta + delta[:, 3:])  # weight already cancelled by f_L = -m g_I + df_L
+    F_p = delta[:, :3].clone()
+    F_p[:, 2] -= p.m_p * p.g
+    A = (lvec @ n.transpose(-1, -2)) / p.m_p + (p.l / p.m_q) * torch.eye(3, dtype=x.dtype, device=x.device)
+    b = ldot2 + (lvec * F).sum(-1) / p.m_q - (lvec @ F_p.unsqueeze(-1)).squeeze(-1) / p.m_p
+    T = torch.linalg.solve(A, b.unsqueeze(-1))  # (B, 3, 1)
+    a_p = (F_p + (T * n).sum(-2)) / p.m_p
+    ldd = (F - T * n) / p.m_q - a_p.unsqueeze(-2)  # = B_j vdot_j + Bdot_j v_j; Bdot's top rows are 0
+    return torch.cat([x[:, 9:], a_p, ldd[..., :2].flatten(1)], -1)
+
+
+def xdot_matrices(x: torch.Tensor, zeta: torch.Tensor, delta: torch.Tensor, p: PhysicalParams) -> torch.Tensor:
+    """The same right-hand side straight from M, C, H, H_delta (eq. "system matrices"): (B, 18)."""
     s = system_matrices(x, p)
     u = velocities(x)
     rhs = (
@@ -170,4 +195,5 @@ __all__ = [
     "system_matrices",
     "total_energy",
     "xdot",
+    "xdot_matrices",
 ]

@@ -15,6 +15,7 @@ from typing import Literal
 import torch
 
 from sim_core import dynamics
+from sim_core.integrate import rk4
 from sim_core.params import PhysicalParams
 from sim_core.state import CABLE_PROJ, PAYLOAD_POS, PAYLOAD_VEL, N_STATE
 
@@ -126,7 +127,7 @@ class ReferenceStream:
             for j in range(self.chunk):
                 ti = (i0 + j) * self.dt
                 k_stage = feedforward(self.name, torch.tensor([ti, ti + self.dt / 2, ti + self.dt]), self.p)
-                xs.append(rk4_step(xs[-1], self.dt, lambda x, s: dynamics.xdot(x, k_stage[s : s + 1], zero_d, self.p)))
+                xs.append(rk4(xs[-1], self.dt, lambda x, c: dynamics.xdot(x, k_stage[int(2 * c) : int(2 * c) + 1], zero_d, self.p)))
             xs = torch.cat(xs[1:], 0)
             ks = feedforward(self.name, t, self.p)
         self._x = torch.cat([self._x, xs], 0)
@@ -150,12 +151,3 @@ class ReferenceStream:
         """x* (n_steps, 18), k* (n_steps, 9) for steps 0..n_steps-1."""
         self.at(n_steps - 1)
         return self._x[:n_steps].clone(), self._k[:n_steps].clone()
-
-
-def rk4_step(x: torch.Tensor, dt: float, deriv) -> torch.Tensor:
-    """Classic RK4: deriv(x, stage) with stage 0 (t), 1 (t + dt/2), 2 (t + dt): (B, n) -> (B, n)."""
-    k1 = deriv(x, 0)
-    k2 = deriv(x + 0.5 * dt * k1, 1)
-    k3 = deriv(x + 0.5 * dt * k2, 1)
-    k4 = deriv(x + dt * k3, 2)
-    return x + dt * (k1 + 2 * k2 + 2 * k3 + k4) / 6

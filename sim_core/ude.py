@@ -79,12 +79,10 @@ def update(
 ) -> UDEState:
     """One Euler step of the estimator from the measured state x (B, 18), its derivative xd
     (the IMU, B x 18) and the applied force zeta (B, 9)."""
-    r = cable_proj(x)
-    z = dynamics.cable_height(r, p.l)
-    lvec = torch.cat([r, z.unsqueeze(-1)], -1)
-    Bj = dynamics.b_matrices(r, z)
-    BtB_inv = torch.linalg.inv(Bj.transpose(-1, -2) @ Bj)
-    bfrak = Bj @ BtB_inv @ Bj.transpose(-1, -2)
+    lvec = dynamics.cable_vectors(x, p)
+    # Bfrak_j = B_j (B_j^T B_j)^-1 B_j^T projects onto the columns of B_j, which span the plane
+    # normal to l_j (B_j^T l_j = 0, rank 2): it is the same matrix as 1 - l_j l_j^T / l^2.
+    bfrak = perp_projector(lvec, p.l)
     a_q = dynamics.drone_accelerations(x, xd, p)
     df = per_drone(zeta)
     resid = p.m_q * a_q - df - s.delta_hat

@@ -1,0 +1,173 @@
+"""One closed-loop step as a pure function of tensors: N-CCM -> UDE compensation -> attitude
+-> RK4 -> UDE update. ``ClosedLoop`` holds the state; this module holds the arithmetic, so
+that the same code can run eagerly or under ``torch.compile``.
+
+Two stagings (``AttitudeParams.staging``):
+- ``zoh`` (paper preset): a 100 Hz digital controller. The command (zeta_c, R_d, omega_d,
+  thrust) is computed at the step's start and held; payload, cables, quaternions and body
+  rates integrate together in one RK4 step, with the torque law evaluated at every stage.
+- ``per-stage`` (acc2026-code preset): the authors' order, reproduced for their traces
+  (``../shared/reference/README.md``, "How the authors' loop orders one step").
+
+Shapes: x (B, 18), q (B, 3, 4), w (B, 3, 3), R_hist (B, 2, 3, 3, 3), est_* as ``UDEState``,
+x_ref (B, 18), k_ref (B, 9), delta (B, 12), gates (4,) = [UDE on, UDE updates, omega_d
+valid, its rate valid] as 0/1.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import torch
+
+from sim_core import attitude as att
+from sim_core import dynamics, ude
+from sim_core.integrate import rk4
+from sim_core.params import SimParams
+from sim_core.state import per_drone
+
+Controller = Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None], torch.Tensor]
+
+
+class StepOut(NamedTuple):
+    """The next state (scenarios that left the domain keep their old one) and the step's signals."""
+
+    ok: torch.Tensor  # (B,) bool: alive and still inside the model's domain
+    x_try: torch.Tensor  # (B, 18) the integrated state, before refusing scenarios that left
+    x: torch.Tensor  # (B, 18) state at t + dt
+    q: torch.Tensor  # (B, 3, 4)
+    w: torch.Tensor  # (B, 3, 3)
+    R_hist: torch.Tensor  # (B, 2, 3, 3, 3) with this step's desired rotation first
+    delta_hat: torch.Tensor  # UDE state after the step
+    integral: torch.Tensor
+    delta_T_hat: torch.Tensor
+    zeta_nn: torch.Tensor  # (B, 9) N-CCM output
+    zeta_cmd: torch.Tensor  # (B, 9) zeta_c = zeta_nn + f_delta
+    zeta_applied: torch.Tensor  # (B, 9) force after the attitude loop (first stage)
+    ude_perp_hat: torch.Tensor  # (B, 3, 3)
+    ude_T_err: torch.Tensor  # (B,)
+    ude_perp_err: torch.Tensor  # (B, 3)
+
+
+class Stepper:
+    """The step arithmetic for one ``SimParams``; ``feedback(x, x_ref, error)`` is the
+    controller's saturated feedback (B, 9)."""
+
+    def __init__(self, params: SimParams) -> None:
+        self.p = params
+        P = params.physical
+        self.J = torch.diag(torch.tensor(P.J, dtype=torch.float64))
+        self.J_inv = torch.linalg.inv(self.J)
+        self.mg = torch.tensor([0.0, 0.0, -P.m_q * P.g], dtype=torch.float64)  # m_j g_I
+
+    def __call__(self, feedback: Controller, alive, x, q, w, R_hist, dh, integ, dT, x_ref, k_ref, delta, gates) -> StepOut:
+        p, P, dt = self.p, self.p.physical, self.p.dt
+        est = ude.UDEState(dh, integ, dT)
+        lvec = dynamics.cable_vectors(x, P)
+        comp = ude.compensation(est, lvec, P, p.ude) * gates[0]
+        if p.attitude.staging == "per-stage":
+            x_new, q_new, w_new, R_d, k1, zeta_nn, zeta_c, applied = self._per_stage(feedback, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates)
+        else:
+            x_new, q_new, w_new, R_d, k1, zeta_nn, zeta_c, applied = self._zoh(feedback, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates)
+        upd = ude.update(est, x, k1, applied, P, p.ude, dt)
+        on = gates[1] > 0
+        est = ude.UDEState(
+            torch.where(on, upd.delta_hat, est.delta_hat),
+            torch.where(on, upd.integral, est.integral),
+            torch.where(on, upd.delta_T_hat, est.delta_T_hat),
+        )
+        dT_true, dperp_true = ude.effective_disturbance(delta, lvec, P.l)
+        perp_hat = ude.perp_estimates(est, lvec, P.l)
+        finite = torch.isfinite(q_new).flatten(1).all(-1) & torch.isfinite(w_new).flatten(1).all(-1)
+        ok = alive & dynamics.in_domain(x_new, P) & finite
+        k1, k2, k3 = ok.view(-1, 1), ok.view(-1, 1, 1), ok.view(-1, 1, 1, 1, 1)
+        return StepOut(
+            ok,
+            x_new,
+            torch.where(k1, x_new, x),
+            torch.where(k2, q_new, q),
+            torch.where(k2, w_new, w),
+            torch.where(k3, torch.stack([R_d, R_hist[:, 0]], 1), R_hist),
+            torch.where(k2, est.delta_hat, dh),
+            torch.where(k1, est.integral, integ),
+            torch.where(k1, est.delta_T_hat, dT),
+            zeta_nn, zeta_c, applied,
+            perp_hat, (est.delta_T_hat - dT_true).norm(dim=-1), (perp_hat - dperp_true).norm(dim=-1),
+        )
+
+    def _command(self, zeta_c, R_hist, gates):
+        """Desired rotation (B, 3, 3, 3), thrust (B, 3), omega_d and its rate (B, 3, 3)."""
+        R_d, f = att.desired_rotation(per_drone(zeta_c) - self.mg)
+        w_d, wdot_d = att.rates_from_history(R_d, R_hist[:, 0], R_hist[:, 1], self.p.dt, gates[2:])
+        return R_d, f, w_d, wdot_d
+
+    def _applied(self, q, f):
+        """zeta_j = R_j e3 f_j + m_j g_I: (B, 9)."""
+        return (att.quat_to_rot(q)[..., :, 2] * f.unsqueeze(-1) + self.mg).flatten(1)
+
+    def _torque(self, q, w, R_d, w_d, wdot_d):
+        a = self.p.attitude
+        return att.agas_torque(att.quat_to_rot(q), w, R_d, w_d, wdot_d, self.J, a.b_r, a.b_omega)
+
+    def _zoh(self, feedback, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates):
+        p, dt = self.p, self.p.dt
+        P, a = p.physical, p.attitude
+        zeta_nn = feedback(x, x_ref, None) + k_ref
+        zeta_c = zeta_nn + comp
+        if not a.enabled:
+            k1 = dynamics.xdot(x, zeta_c, delta, P)
+            x_new = rk4(x, dt, lambda y, c: dynamics.xdot(y, zeta_c, delta, P), k1)
+            return x_new, q, w, R_hist[:, 0], k1, zeta_nn, zeta_c, zeta_c
+        R_d, f, w_d, wdot_d = self._command(zeta_c, R_hist, gates)
+
+        def deriv(y):
+            xs, qs, ws = y
+            tau = self._torque(qs, ws, R_d, w_d, wdot_d)
+            return (
+                dynamics.xdot(xs, self._applied(qs, f), delta, P),
+                att.quat_deriv(qs, ws, a.quat_norm_gain),
+                att.rate_deriv(ws, tau, self.J, self.J_inv),
+            )
+
+        y0 = (x, q, w)
+        k1 = deriv(y0)
+        k2 = deriv(_axpy(y0, 0.5 * dt, k1))
+        k3 = deriv(_axpy(y0, 0.5 * dt, k2))
+        k4 = deriv(_axpy(y0, dt, k3))
+        x_new, q_new, w_new = (y + dt * (b1 + 2 * b2 + 2 * b3 + b4) / 6 for y, b1, b2, b3, b4 in zip(y0, k1, k2, k3, k4))
+        return x_new, q_new, w_new, R_d, k1[0], zeta_nn, zeta_c, self._applied(q, f)
+
+    def _per_stage(self, feedback, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates):
+        p, dt = self.p, self.p.dt
+        P, a = p.physical, p.attitude
+        e = x - x_ref
+        first: dict = {}
+
+        def stage(xs, c=0.0):
+            if p.controller.error_hold:
+                zeta_nn = feedback(xs, xs - e, e) + k_ref
+            else:
+                zeta_nn = feedback(xs, x_ref, None) + k_ref
+            zeta_c = zeta_nn + comp
+            if a.enabled:
+                R_d, f, w_d, wdot_d = self._command(zeta_c, R_hist, gates)
+                # the authors' rotation update: torque at the step's start, then RK4 of the rate
+                # with that torque and of the quaternion with the old rate
+                tau = self._torque(q, w, R_d, w_d, wdot_d)
+                w_new = rk4(w, dt, lambda v, c: att.rate_deriv(v, tau, self.J, self.J_inv))
+                q_new = rk4(q, dt, lambda v, c: att.quat_deriv(v, w, a.quat_norm_gain))
+                applied = self._applied(q_new, f)
+            else:
+                R_d, q_new, w_new, applied = R_hist[:, 0], q, w, zeta_c
+            if not first:
+                first.update(q=q_new, w=w_new, R_d=R_d, zeta_nn=zeta_nn, zeta_c=zeta_c, applied=applied)
+            return dynamics.xdot(xs, applied, delta, P)
+
+        k1 = stage(x)
+        x_new = rk4(x, dt, stage, k1)
+        f = first
+        return x_new, f["q"], f["w"], f["R_d"], k1, f["zeta_nn"], f["zeta_c"], f["applied"]
+
+
+def _axpy(y, a, k):
+    return tuple(yi + a * ki for yi, ki in zip(y, k))
