@@ -56,7 +56,7 @@ class CheckpointInfo:
 class Status:
     """What the loop is doing, for the API and the scene's status line."""
 
-    state: str  # 'running' | 'paused' | 'out-of-domain' | 'stopped'
+    state: str  # 'running' | 'paused' | 'out-of-domain' | 'failed' | 'stopped'
     t: float
     step: int
     speed: float
@@ -71,7 +71,7 @@ class Status:
     preset: str
     ude_enabled: bool
     checkpoint: CheckpointInfo
-    reason: str | None
+    reason: str | None  # why the run left its domain or failed
     warnings: tuple[str, ...]
 
 
@@ -140,6 +140,7 @@ class Runner:
         self._clock = _Clock(period=loop.params.dt / self._speed)
         self._max_lag = max_lag_s
         self._paused = False
+        self._failure: str | None = None  # a step raised: the run is stopped until a reset
         self._steps = self._missed = self._lag_resets = 0
         self._step_ms = 0.0
         self._base_warnings = tuple(warnings)
@@ -210,6 +211,8 @@ class Runner:
         def do() -> None:
             if not bool(self._loop.state.alive[0]):
                 raise Conflict(f"the run left its domain ({self._loop.state.reason[0]}); reset to recover")
+            if self._failure:
+                raise Conflict(f"the run failed ({self._failure}); reset to recover")
             self._paused = False
             self._clock.rebase(time.perf_counter())
 
@@ -237,7 +240,7 @@ class Runner:
             self._loop.disturbances.clear()
             with self._trace_lock:
                 self._traces = traces
-            self._paused = False
+            self._paused, self._failure = False, None
             self._run_id += 1
             self._clock.rebase(time.perf_counter())
 
@@ -286,7 +289,13 @@ class Runner:
 
     def _step(self, due: float) -> None:
         t0 = time.perf_counter()
-        rec = self._loop.step()
+        try:
+            rec = self._loop.step()
+        except Exception as e:  # a numerical failure of one run must not take the service down
+            self._failure = f"step at t = {self._loop.state.t:.2f} s raised {type(e).__name__}: {str(e)[:300]}"
+            self._paused = True
+            self.latest = self._publish()
+            return
         with self._trace_lock:
             self._traces.append(rec)
         t1 = time.perf_counter()
@@ -325,13 +334,15 @@ class Runner:
         loop, s = self._loop, self._loop.state
         alive = bool(s.alive[0])
         if state is None:
-            state = "out-of-domain" if not alive else "paused" if self._paused else "running"
+            state = "failed" if self._failure else "out-of-domain" if not alive else "paused" if self._paused else "running"
         now = time.perf_counter()
         running = state == "running"
         rtf = self._clock.rtf() if running else 0.0
         warnings = list(self._base_warnings)
         if not alive:
             warnings.append(f"left the domain: {s.reason[0]}; paused, reset to recover")
+        if self._failure:
+            warnings.append(f"{self._failure}; paused, reset to recover")
         full_window = running and self._clock.samples and now - self._clock.anchor > RTF_WINDOW_S
         if full_window and rtf < 0.99 * self._speed:
             warnings.append(
@@ -354,7 +365,7 @@ class Runner:
             preset=loop.params.preset,
             ude_enabled=loop.ude_enabled,
             checkpoint=self._checkpoint,
-            reason=s.reason[0],
+            reason=self._failure or s.reason[0],
             warnings=tuple(warnings),
         )
         self._version += 1

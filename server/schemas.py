@@ -104,7 +104,7 @@ class CheckpointLoadRequest(_Request):
 
 class Health(_Response):
     status: Literal["ok"] = "ok"
-    sim: str = Field(description="running | paused | out-of-domain | stopped")
+    sim: str = Field(description="running | paused | out-of-domain | failed | stopped")
     t: float
 
 
@@ -124,8 +124,8 @@ class ActiveDisturbance(_Response):
 
 
 class RunStatus(_Response):
-    state: str = Field(description="running | paused | out-of-domain | stopped")
-    reason: str | None = Field(description="why the run left its domain, if it did")
+    state: str = Field(description="running | paused | out-of-domain | failed | stopped")
+    reason: str | None = Field(description="why the run left its domain or failed, if it did")
     t: float
     step: int
     speed: float
