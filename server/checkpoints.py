@@ -87,15 +87,22 @@ def default_name(models_dir: Path) -> tuple[str, str | None]:
 def load_named(models_dir: Path, name: str) -> tuple[CCMModel, CheckpointInfo]:
     """Load models_dir/name; raises BadCheckpointName, CheckpointNotFound or CheckpointError."""
     path = resolve(models_dir, name)
-    model, info = load_checkpoint(path, max_bytes=MAX_CHECKPOINT_BYTES)
+    model, info = _load(path, path.name)
     return model, CheckpointInfo(name=path.name, sha256=info["sha256"], format=info["format"], source="models/")
 
 
 def load_upload(data: bytes, filename: str | None) -> tuple[CCMModel, CheckpointInfo]:
     """Load uploaded bytes; raises CheckpointError with the reason."""
     shown = Path(filename or "upload").name[:128] or "upload"
+    model, info = _load(data, shown)
+    return model, CheckpointInfo(name=shown, sha256=info["sha256"], format=info["format"], source="upload")
+
+
+def _load(source: Path | bytes, shown: str):
+    """load_checkpoint, with every failure on untrusted bytes turned into a CheckpointError."""
     try:
-        model, info = load_checkpoint(data, max_bytes=MAX_CHECKPOINT_BYTES)
+        return load_checkpoint(source, max_bytes=MAX_CHECKPOINT_BYTES)
     except CheckpointError as e:  # name the file the user sent, not sim_core's "<upload>"
         raise CheckpointError(str(e).replace("<upload>", repr(shown), 1)) from None
-    return model, CheckpointInfo(name=shown, sha256=info["sha256"], format=info["format"], source="upload")
+    except Exception as e:  # the unpickler can fail in ways load_checkpoint does not catch
+        raise CheckpointError(f"{shown!r}: unreadable checkpoint ({type(e).__name__}: {str(e)[:200]})") from None
