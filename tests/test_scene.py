@@ -1,0 +1,180 @@
+"""The viser scene seen by real websocket clients speaking viser's wire protocol."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import httpx
+import msgspec
+import numpy as np
+import pytest
+import viser
+import websockets
+import zstandard
+
+from sim_core.params import preset
+
+from server.app import Service
+from server.scene import load_obj, ASSETS
+from server.testing import models_copy, wait_until
+
+CABLE_LENGTH = preset("paper").physical.l
+
+
+@pytest.fixture(scope="module")
+def svc(tmp_path_factory):
+    with Service(api_port=0, viser_port=0, models_dir=models_copy(tmp_path_factory.mktemp("models"))) as s:
+        yield s
+
+
+def decode(frame: bytes) -> list[dict]:
+    """One server frame: [inner size][zstd size][zstd msgpack][8-aligned raw buffers]."""
+    n_inner = int.from_bytes(frame[0:8], "little")
+    n_zstd = int.from_bytes(frame[8:16], "little")
+    inner = msgspec.msgpack.decode(zstandard.ZstdDecompressor().decompress(frame[16 : 16 + n_zstd], max_output_size=n_inner))
+    buffers, off = [], 16 + n_zstd
+    for n in inner["binaryBufferLengths"]:
+        off += (8 - off % 8) % 8
+        buffers.append(frame[off : off + n])
+        off += n
+
+    def fill(v):
+        if isinstance(v, dict) and "__binary_index" in v:
+            return np.frombuffer(buffers[v["__binary_index"]], dtype=v["dtype"])
+        if isinstance(v, dict):
+            return {k: fill(x) for k, x in v.items()}
+        if isinstance(v, list):
+            return [fill(x) for x in v]
+        return v
+
+    return [fill(m) for m in inner["messages"]]
+
+
+CAMERA = {
+    "type": "ViewerCameraMessage",
+    "wxyz": [1.0, 0.0, 0.0, 0.0],
+    "position": [3.0, 3.0, 3.0],
+    "fov": 1.0,
+    "near": 0.01,
+    "far": 100.0,
+    "image_height": 480,
+    "image_width": 640,
+    "look_at": [0.0, 0.0, 0.0],
+    "up_direction": [0.0, 0.0, 1.0],
+}
+
+
+async def _listen(url: str, seconds: float, send: list[dict] | None = None) -> list[tuple[float, dict]]:
+    """(arrival time, message) for everything a client receives in ``seconds``."""
+    out: list[tuple[float, dict]] = []
+    async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
+        await ws.send(msgspec.msgpack.encode(CAMERA))  # viser registers a client on its first camera
+        for m in send or []:
+            await ws.send(msgspec.msgpack.encode(m))
+        end = time.monotonic() + seconds
+        while (left := end - time.monotonic()) > 0:
+            try:
+                frame = await asyncio.wait_for(ws.recv(), left)
+            except asyncio.TimeoutError:
+                break
+            out += [(time.monotonic(), m) for m in decode(frame)]
+    return out
+
+
+def listen(svc: Service, seconds: float, *, clients: int = 1, send: list[dict] | None = None):
+    url = svc.viser_url.replace("http://", "ws://")
+
+    async def all_of_them():
+        return await asyncio.gather(*(_listen(url, seconds, send if i == 0 else None) for i in range(clients)))
+
+    return asyncio.run(all_of_them())
+
+
+def updates(msgs, kind: str, name: str, field: str) -> list[tuple[float, np.ndarray]]:
+    got = []
+    for t, m in msgs:
+        if m["type"] == kind and m["name"] == name:
+            value = m[field] if kind != "SceneNodeUpdateMessage" else m["updates"].get(field)
+            if value is not None:
+                got.append((t, np.asarray(value, dtype=np.float64)))
+    return got
+
+
+def test_the_asset_loads():
+    parts = load_obj(ASSETS / "quadrotor.obj")
+    assert set(parts) == {"frame", "rotors"}
+    for v, f in parts.values():
+        assert v.shape[1] == 3 and f.shape[1] == 3 and f.max() < len(v)
+    assert np.abs(parts["frame"][0]).max() < 0.25  # small enough to fly 0.44 m apart
+
+
+def test_clients_see_drones_and_cables_move(svc):
+    seconds = 3.0
+    runs = listen(svc, seconds, clients=3)  # any number of browsers at once
+    for msgs in runs:
+        created = {m["name"] for _, m in msgs if m["type"].endswith("Message") and "props" in m and "name" in m}
+        assert {"/drones/d1", "/drones/d2", "/drones/d3", "/cables", "/payload", "/reference/path",
+                "/reference/point", "/payload_trail", "/forces/disturbance", "/forces/ude_estimate"} <= created
+        for j in (1, 2, 3):
+            poses = updates(msgs, "SetPositionMessage", f"/drones/d{j}", "position")
+            turns = updates(msgs, "SetOrientationMessage", f"/drones/d{j}", "wxyz")
+            assert len({tuple(p) for _, p in poses}) > 20, f"drone {j} barely moved: {len(poses)} poses"
+            assert len({tuple(q) for _, q in turns}) > 20
+            for _, q in turns:
+                assert abs(np.linalg.norm(q) - 1) < 1e-3
+        cables = updates(msgs, "SceneNodeUpdateMessage", "/cables", "points")
+        assert len({c.tobytes() for _, c in cables}) > 20
+        for _, c in cables:
+            seg = c.reshape(3, 2, 3)
+            np.testing.assert_allclose(np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1), CABLE_LENGTH, atol=1e-4)
+        # the drone end of each cable is where the drone is drawn
+        last_cable = cables[-1][1].reshape(3, 2, 3)
+        last_drones = [updates(msgs, "SetPositionMessage", f"/drones/d{j}", "position")[-1][1] for j in (1, 2, 3)]
+        np.testing.assert_allclose(last_cable[:, 1], np.asarray(last_drones), atol=1e-5)
+    poses = updates(runs[0], "SetPositionMessage", "/drones/d1", "position")
+    span = poses[-1][0] - poses[0][0]
+    assert (len(poses) - 1) / span >= 20, f"{(len(poses) - 1) / span:.1f} drone updates/s on the wire"
+
+
+def test_scene_draws_at_30_hz(svc):
+    f0, t0 = svc.scene.frames, time.perf_counter()
+    time.sleep(2.0)
+    rate = (svc.scene.frames - f0) / (time.perf_counter() - t0)
+    assert rate >= 28.0, f"scene at {rate:.1f} Hz"
+
+
+def _gui(msgs, kind: str, label: str) -> dict:
+    found = [m for _, m in msgs if m["type"] == kind and m.get("props", {}).get("label") == label]
+    assert found, f"no {kind} {label!r}"
+    return found[-1]
+
+
+def test_gui_panel_and_ude_switch(svc):
+    api = httpx.Client(base_url=svc.api_url, timeout=10)
+    api.post("/ude/toggle", json={"enabled": True}).raise_for_status()
+    msgs = listen(svc, 1.0)[0]
+    ude = _gui(msgs, "GuiCheckboxMessage", "UDE on")
+    for kind, label in [("GuiDropdownMessage", "Trajectory"), ("GuiDropdownMessage", "Checkpoint"),
+                        ("GuiButtonMessage", "Reset"), ("GuiButtonMessage", "Gust"),
+                        ("GuiSliderMessage", "Speed"), ("GuiSliderMessage", "Wind [m/s]")]:
+        _gui(msgs, kind, label)
+    assert sum(m["type"] == "GuiUplotMessage" for _, m in msgs) == 2
+    assert any(m["type"] == "GuiMarkdownMessage" for _, m in msgs)
+    # A client flips the switch: the sim follows, the API reports it.
+    listen(svc, 0.5, send=[{"type": "GuiUpdateMessage", "uuid": ude["uuid"], "updates": {"value": False}}])
+    wait_until(lambda: api.get("/state").json()["ude_enabled"] is False, timeout=5, what="UDE off via the GUI")
+    # The API flips it back: every client's switch follows.
+    api.post("/ude/toggle", json={"enabled": True}).raise_for_status()
+    msgs = listen(svc, 1.0)[0]
+    values = [m["updates"]["value"] for _, m in msgs if m["type"] == "GuiUpdateMessage" and m["uuid"] == ude["uuid"]]
+    assert values and values[-1] is True, values
+
+
+def test_status_line_reports_the_loop(svc):
+    msgs = listen(svc, 1.0)[0]
+    contents = [m["updates"]["_markdown"] for _, m in msgs if m["type"] == "GuiUpdateMessage" and "_markdown" in m["updates"]]
+    assert contents, "status line never updated"
+    text = contents[-1]
+    for words in ("t = ", "RTF", "missed deadlines", "acc2026_authors.pt", "UDE"):
+        assert words in text, text
