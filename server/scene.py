@@ -109,7 +109,7 @@ class Scene:
     def _build_scene(self) -> None:
         sc = self.server.scene
         sc.set_up_direction("+z")
-        self.server.initial_camera.position = (-3.5, -6.0, 3.5)
+        self.server.initial_camera.position = (-2.2, -4.6, 2.4)
         self.server.initial_camera.look_at = (0.0, 0.0, 0.3)
         sc.add_grid("/ground", width=10.0, height=8.0, cell_size=0.5, position=(0.0, 0.0, -0.6))
         self.ref_path = sc.add_line_segments("/reference/path", np.zeros((1, 2, 3)), (150, 150, 150), thickness=0.012)
