@@ -1,0 +1,80 @@
+"""Headless Chromium opens the viser page, flips the UDE switch, and the API sees it."""
+
+from __future__ import annotations
+
+import io
+import shutil
+import time
+
+import httpx
+import numpy as np
+import pytest
+from PIL import Image
+
+from server.app import Service
+from server.testing import models_copy, wait_until
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(shutil.which(CHROMIUM) is None, reason=f"{CHROMIUM} is absent (apt-get install -y chromium)"),
+]
+
+
+@pytest.fixture(scope="module")
+def svc(tmp_path_factory):
+    with Service(api_port=0, viser_port=0, models_dir=models_copy(tmp_path_factory.mktemp("models"))) as s:
+        yield s
+
+
+@pytest.fixture(scope="module")
+def page(svc):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        page = browser.new_page(viewport={"width": 1200, "height": 800})
+        page.goto(svc.viser_url)
+        page.wait_for_selector("canvas", timeout=60_000)
+        page.get_by_text("UDE on", exact=True).wait_for(timeout=60_000)
+        yield page
+        browser.close()
+
+
+def _canvas(page) -> np.ndarray:
+    """The 3D view left of the GUI panel (an element screenshot of a live canvas is very slow)."""
+    png = page.screenshot(clip={"x": 0, "y": 0, "width": 850, "height": 800})
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
+
+
+def test_scene_renders_and_moves(page):
+    page.get_by_text("t = ").first.wait_for(timeout=30_000)  # the status line is live
+    a = _canvas(page)
+    time.sleep(1.0)
+    b = _canvas(page)
+    assert a.std() > 5, "the canvas is blank"
+    assert (np.abs(a - b).sum(-1) > 30).sum() > 20, "nothing moved on the canvas in 1 s"
+
+
+def test_ude_switch_takes_effect(page, svc, artifacts_dir):
+    api = httpx.Client(base_url=svc.api_url, timeout=10)
+    api.post("/ude/toggle", json={"enabled": True}).raise_for_status()
+    switch = page.get_by_label("UDE on", exact=True)
+    wait_until(switch.is_checked, timeout=10, what="the switch showing UDE on")
+    switch.click()
+    wait_until(lambda: api.get("/state").json()["ude_enabled"] is False, timeout=10, what="UDE off through the browser")
+    page.get_by_text("UDE off").first.wait_for(timeout=10_000)  # the status line follows
+    time.sleep(1.0)
+    page.screenshot(path=str(artifacts_dir / "browser_scene.png"))
+    switch.click()
+    wait_until(lambda: api.get("/state").json()["ude_enabled"] is True, timeout=10, what="UDE back on")
