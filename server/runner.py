@@ -96,12 +96,17 @@ class _Clock:
     n: int = 0
     samples: collections.deque = field(default_factory=collections.deque)  # (wall, sim t)
 
-    def rebase(self, now: float) -> None:
+    def rebase(self, now: float, *, keep_rtf: bool = False) -> None:
+        """Restart the schedule at now; keep_rtf: the run goes on, so does its RTF window."""
         self.anchor, self.n = now, 0
-        self.samples.clear()
+        if not keep_rtf:
+            self.samples.clear()
 
     def due(self) -> float:
         return self.anchor + self.n * self.period
+
+    def window(self) -> float:
+        return self.samples[-1][0] - self.samples[0][0] if self.samples else 0.0
 
     def rtf(self) -> float:
         if len(self.samples) < 2:
@@ -283,7 +288,7 @@ class Runner:
             if now - due > self._max_lag:
                 # Racing to catch up a long stall would fast-forward the sim; give the lag up.
                 self._lag_resets += 1
-                self._clock.rebase(now)
+                self._clock.rebase(now, keep_rtf=True)
                 due = now
             self._step(due)
 
@@ -343,8 +348,7 @@ class Runner:
             warnings.append(f"left the domain: {s.reason[0]}; paused, reset to recover")
         if self._failure:
             warnings.append(f"{self._failure}; paused, reset to recover")
-        full_window = running and self._clock.samples and now - self._clock.anchor > RTF_WINDOW_S
-        if full_window and rtf < 0.99 * self._speed:
+        if running and self._clock.window() > 0.9 * RTF_WINDOW_S and rtf < 0.99 * self._speed:
             warnings.append(
                 f"behind real time: {rtf:.2f}x of the requested {self._speed:g}x"
                 f" (a step takes {self._step_ms:.1f} ms, the period is {self._clock.period * 1e3:.1f} ms)"
