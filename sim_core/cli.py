@@ -1,0 +1,298 @@
+"""``slungsim``: headless simulation, benchmarks, training, certification and the live service.
+
+Every failure the user can cause ends in one line on stderr and a non-zero exit; set
+SLUNGSIM_DEBUG=1 to see a traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sim_core.params import PRESET_NAMES
+from sim_core.reference import TRAJECTORIES
+
+MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+DEFAULT_CHECKPOINTS = ("ccm_default.pt", "acc2026_authors.pt")
+
+
+class UsageError(Exception):
+    """Bad input from the command line; exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, not the usage block
+        raise UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
+
+
+def default_checkpoint() -> Path:
+    """The shipped default: models/ccm_default.pt, else the authors' networks."""
+    for name in DEFAULT_CHECKPOINTS:
+        if (MODELS_DIR / name).is_file():
+            return MODELS_DIR / name
+    raise UsageError(f"no checkpoint in {MODELS_DIR}; pass --checkpoint PATH")
+
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} must be {n} comma-separated numbers, got {text!r}") from None
+    if len(vals) != n or not all(np.isfinite(vals)):
+        raise argparse.ArgumentTypeError(f"{what} must be {n} finite comma-separated numbers, got {len(vals)}")
+    return vals
+
+
+def _bounded(lo: float, hi: float, kind=float):
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not (lo <= v <= hi):
+            raise argparse.ArgumentTypeError(f"{v} is outside [{lo}, {hi}]")
+        return v
+
+    return parse
+
+
+def build_params(args):
+    """SimParams from the preset plus the command-line overrides."""
+    from sim_core.params import NoiseParams, preset
+
+    p = preset(args.preset)
+    upd: dict = {"dt": args.dt}
+    ude = p.ude.model_copy(update={"enabled": args.ude})
+    att = p.attitude.model_copy(update={"enabled": args.attitude})
+    dist = p.disturbance
+    if args.disturbance is not None:
+        dist = dist.model_copy(update={"constant": args.disturbance})
+    noise = dist.noise
+    if args.no_noise:
+        noise = NoiseParams(kind="none")
+    elif args.noise_std is not None:
+        noise = NoiseParams(kind="gaussian" if args.noise_std > 0 else "none", scale=args.noise_std, off_at=noise.off_at)
+    elif args.noise_uniform is not None:
+        noise = NoiseParams(kind="uniform" if args.noise_uniform > 0 else "none", scale=args.noise_uniform, off_at=noise.off_at)
+    if args.noise_off_at is not None:
+        noise = noise.model_copy(update={"off_at": args.noise_off_at})
+    upd.update(ude=ude, attitude=att, disturbance=dist.model_copy(update={"noise": noise}))
+    return p.model_copy(update=upd)
+
+
+def _load_model(path: str | None):
+    from sim_core.ccm.checkpoint import load_checkpoint
+
+    model, info = load_checkpoint(path or default_checkpoint())
+    return model, info
+
+
+def _load_x0(path: str | None):
+    if path is None:
+        return None
+    import torch
+
+    try:
+        a = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise UsageError(f"--x0 {path}: cannot read a .npy array ({str(e).splitlines()[0][:120]})") from None
+    if a.shape not in ((18,),) and not (a.ndim == 2 and a.shape[1] == 18):
+        raise UsageError(f"--x0 {path}: shape {a.shape}, expected (18,) or (B, 18)")
+    return torch.as_tensor(a.astype(np.float64))
+
+
+def summarize(tr: dict, steps_per_s: float, alive, reasons) -> dict:
+    """final, max and RMS payload position error (max over the batch), and speed."""
+    e = np.linalg.norm(tr["payload_error"], axis=-1)  # (N,) or (B, N)
+    e = e if e.ndim == 2 else e[None]
+    return {
+        "final_error_m": float(np.nanmax(e[:, -1])),
+        "max_error_m": float(np.nanmax(e)),
+        "rms_error_m": float(np.nanmax(np.sqrt(np.nanmean(e**2, axis=1)))),
+        "steps_per_s": round(steps_per_s, 1),
+        "diverged": int((~alive).sum()),
+        "reasons": sorted({r for r in reasons if r})[:3],
+    }
+
+
+def cmd_simulate(args) -> int:
+    import torch
+
+    from sim_core.closed_loop import ClosedLoop
+    from sim_core.traces import SIGNALS
+
+    params = build_params(args)
+    model, _ = _load_model(args.checkpoint)
+    x0 = _load_x0(args.x0)
+    n = int(round(args.duration / args.dt))
+    cl = ClosedLoop(
+        params, model, trajectory=args.trajectory, batch=args.batch if x0 is None or x0.dim() == 1 else x0.shape[0],
+        x0=x0, seed=args.seed, reference_mode=args.reference,
+    )
+    torch.manual_seed(args.seed)
+    t0 = time.perf_counter()
+    traces = cl.run(n, progress=not args.quiet, stop_when_all_dead=False)
+    rate = n / (time.perf_counter() - t0)
+    tr = traces.to_npz_dict()
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(args.out, **tr, alive=traces.alive.numpy(), meta=json.dumps(params.model_dump()))
+    if args.csv:
+        _write_csv(args.csv, tr, SIGNALS)
+    if args.plot:
+        from sim_core.plots import plot_runs
+
+        label = f"UDE {'on' if params.ude.enabled else 'off'}"
+        plot_runs({label: tr}, args.plot, title=f"{args.trajectory}, preset {args.preset}")
+    summary = summarize(tr, rate, traces.alive.numpy(), traces.reason)
+    print(json.dumps(summary))
+    if summary["diverged"]:
+        print(f"warning: {summary['diverged']} scenario(s) left the model's domain: {summary['reasons'][0]}", file=sys.stderr)
+        return 3
+    return 0
+
+
+def _write_csv(path: str, tr: dict, signals: dict) -> None:
+    if tr["x"].ndim == 3:
+        raise UsageError("--csv writes one scenario; use --batch 1 or read the .npz")
+    cols, names = [tr["t"][:, None]], ["t"]
+    for k, shape in signals.items():
+        v = tr[k].reshape(len(tr["t"]), -1)
+        cols.append(v)
+        names += [k] if not shape else [f"{k}_{i}" for i in range(v.shape[1])]
+    np.savetxt(path, np.concatenate(cols, 1), delimiter=",", header=",".join(names), comments="", fmt="%.9g")
+
+
+def cmd_paper(args) -> int:
+    """The paper's figure-8 experiment, UDE on and off, with a comparison figure."""
+    from sim_core.closed_loop import ClosedLoop
+    from sim_core.params import preset
+    from sim_core.plots import plot_runs
+
+    model, info = _load_model(args.checkpoint)
+    out = Path(args.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    runs, summary = {}, {"checkpoint": info["name"], "preset": "paper", "trajectory": "figure8"}
+    for on in (True, False):
+        p = preset("paper")
+        p = p.model_copy(update={"ude": p.ude.model_copy(update={"enabled": on})})
+        cl = ClosedLoop(p, model, trajectory="figure8", seed=args.seed)
+        t0 = time.perf_counter()
+        traces = cl.run(int(round(63.0 / p.dt)), progress=not args.quiet, stop_when_all_dead=False)
+        tr = traces.to_npz_dict()
+        label = f"UDE {'on' if on else 'off'}"
+        runs[label] = tr
+        s = summarize(tr, len(tr["t"]) / (time.perf_counter() - t0), traces.alive.numpy(), traces.reason)
+        e = np.linalg.norm(tr["payload_error"], axis=-1)
+        late = tr["t"] >= 31.5
+        s["rms_error_after_31.5s_m"] = float(np.sqrt(np.mean(e[late] ** 2)))
+        s["ude_T_err_final_N"] = float(tr["ude_T_err"][-1])
+        summary[label] = s
+        np.savez_compressed(out / f"figure8_ude_{'on' if on else 'off'}.npz", **tr)
+    plot_runs(runs, out / "figure8_paper.png", title=f"paper preset, figure-8, 63 s, checkpoint {info['name']}")
+    (out / "figure8_paper.json").write_text(json.dumps(summary, indent=2))
+    print(json.dumps(summary))
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from sim_core.bench import run_bench
+
+    res = run_bench(steps=args.steps, batch=args.batch, compile=args.compile, train=not args.no_train)
+    if args.json:
+        print(json.dumps(res))
+    else:
+        for k, v in res.items():
+            print(f"{k:32s} {v}")
+        print(json.dumps(res))
+    return 0
+
+
+def _add_sim_args(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument("--preset", choices=PRESET_NAMES, default="paper", help="parameter preset (default: paper)")
+    sp.add_argument("--checkpoint", metavar="PATH", help="checkpoint file, either format (default: models/ccm_default.pt)")
+    sp.add_argument("--seed", type=_bounded(0, 2**31 - 1, int), default=0, help="noise seed")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="slungsim", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
+
+    sp = sub.add_parser("simulate", help="run the closed loop headless and write traces", description="Run the closed loop headless; write traces.npz (and CSV, plot) and print a JSON summary.")
+    sp.add_argument("--trajectory", choices=TRAJECTORIES, default="figure8")
+    sp.add_argument("--duration", type=_bounded(0.01, 3600.0), default=63.0, help="seconds (default 63)")
+    sp.add_argument("--dt", type=_bounded(1e-4, 0.05), default=0.01, help="step [s] (default 0.01)")
+    _add_sim_args(sp)
+    sp.add_argument("--ude", action=argparse.BooleanOptionalAction, default=True, help="UDE compensation (default on)")
+    sp.add_argument("--attitude", action=argparse.BooleanOptionalAction, default=True, help="attitude loop (default on)")
+    sp.add_argument("--disturbance", type=lambda s: _floats(s, 12, "--disturbance"), metavar="N,N,...(12)", help="constant delta [N] (default: the paper's delta_c)")
+    g = sp.add_mutually_exclusive_group()
+    g.add_argument("--noise-std", type=_bounded(0.0, 50.0), metavar="S", help="Gaussian noise S*N(0,1) [N]")
+    g.add_argument("--noise-uniform", type=_bounded(0.0, 50.0), metavar="S", help="uniform noise S*U(0,1) [N]")
+    g.add_argument("--no-noise", action="store_true", help="no stochastic disturbance")
+    sp.add_argument("--noise-off-at", type=_bounded(0.0, 1e6), metavar="T", help="switch the noise off at T [s]")
+    sp.add_argument("--x0", metavar="FILE.npy", help="initial state (18,) or (B, 18)")
+    sp.add_argument("--batch", type=_bounded(1, 65536, int), default=1, help="scenarios run at once")
+    sp.add_argument("--reference", choices=("rk4", "flat"), default="rk4", help="x* by RK4 of k* (SPEC) or exact flat")
+    sp.add_argument("--out", required=True, metavar="traces.npz")
+    sp.add_argument("--csv", metavar="traces.csv")
+    sp.add_argument("--plot", metavar="fig.png")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    sp.set_defaults(func=cmd_simulate)
+
+    pp = sub.add_parser("paper", help="the paper's figure-8 experiment, UDE on vs off", description="Run the paper's figure-8 experiment (63 s, delta_c + 0.3 U(0,1) noise until 31.5 s) with the UDE on and off.")
+    pp.add_argument("--checkpoint", metavar="PATH")
+    pp.add_argument("--seed", type=_bounded(0, 2**31 - 1, int), default=0)
+    pp.add_argument("--out-dir", default="out/paper", metavar="DIR")
+    pp.add_argument("--quiet", action="store_true")
+    pp.set_defaults(func=cmd_paper)
+
+    bp = sub.add_parser("bench", help="closed-loop (and trainer) speed", description="Measure closed-loop speed with the authors' checkpoint: one scenario as the server steps it, and a batch of 1024.")
+    bp.add_argument("--json", action="store_true", help="only the JSON line")
+    bp.add_argument("--steps", type=_bounded(10, 100000, int), default=2000, help="single-scenario steps timed")
+    bp.add_argument("--batch", type=_bounded(1, 65536, int), default=1024)
+    bp.add_argument("--compile", action=argparse.BooleanOptionalAction, default=True, help="torch.compile the step (default on)")
+    bp.add_argument("--no-train", action="store_true", help="skip the trainer benchmark")
+    bp.set_defaults(func=cmd_bench)
+
+    for mod in ("sim_core.ccm.cli", "server.cli"):
+        try:
+            __import__(mod, fromlist=["add_parsers"]).add_parsers(sub)
+        except ImportError as e:  # a part of the project not installed here
+            print(f"note: {mod} unavailable ({e})", file=sys.stderr)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    debug = bool(os.environ.get("SLUNGSIM_DEBUG"))
+    try:
+        args = build_parser().parse_args(argv)
+        import torch
+
+        # one scenario is a few hundred tiny ops: extra threads only add contention
+        torch.set_num_threads(1 if getattr(args, "batch", 1) < 64 else max(os.cpu_count() or 1, 1))
+        return int(args.func(args) or 0)
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # noqa: BLE001 - the CLI's promise is one line, never a traceback
+        if debug:
+            raise
+        from sim_core.ccm.checkpoint import CheckpointError
+
+        kind = "" if isinstance(e, (CheckpointError, ValueError, OSError)) else f"{type(e).__name__}: "
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        print(f"error: {kind}{msg}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,51 @@
+"""The acc2026-code preset reproduces the authors' recorded hover runs (63 s, UDE on and off)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from sim_core.ccm.checkpoint import load_checkpoint
+from sim_core.closed_loop import ClosedLoop
+from sim_core.params import NoiseParams, preset
+
+from conftest import SHARED
+
+REF = SHARED / "reference"
+
+
+def run_like_authors(ude_on: bool) -> tuple[dict, dict]:
+    golden = dict(np.load(REF / f"golden_hover_ude_{'on' if ude_on else 'off'}.npz"))
+    p = preset("acc2026-code")
+    p = p.model_copy(
+        update={
+            "ude": p.ude.model_copy(update={"enabled": ude_on}),
+            "disturbance": p.disturbance.model_copy(update={"noise": NoiseParams(kind="none")}),
+        }
+    )
+    model, _ = load_checkpoint(REF / "acc2026_model_best.pth.tar", f_b=5.0)
+    cl = ClosedLoop(p, model, trajectory="hover", x0=torch.tensor(golden["xinit"]))
+    tr = cl.run(len(golden["t"])).to_npz_dict()
+    return tr, golden
+
+
+@pytest.mark.parametrize("ude_on", [True, False], ids=["ude_on", "ude_off"])
+def test_reproduces_authors_hover_traces(ude_on):
+    tr, g = run_like_authors(ude_on)
+    assert tr["x"].shape == g["x"].shape
+    np.testing.assert_allclose(tr["t"], g["t"], atol=1e-9)
+    dev = np.linalg.norm(tr["x"][:, :3] - g["x"][:, :3], axis=1)
+    assert dev.max() < 2e-3, f"payload deviates {dev.max() * 1e3:.2f} mm from the recorded run"
+    ref_dev = np.linalg.norm(tr["x_ref"] - g["xstar"], axis=1)
+    assert ref_dev.max() < 1e-3, f"reference deviates {ref_dev.max() * 1e3:.3f} mm"
+    # the recorded force after the attitude loop, and the attitudes, agree too
+    assert np.abs(tr["zeta_applied"] - g["u_applied"]).max() < 0.05
+    assert np.abs(tr["attitude"][:, :12] - g["attitude"][:, :12]).max() < 0.02
+    if ude_on:
+        # the estimator's output, from the step its updates start (index 2 in their traces)
+        assert np.abs(tr["ude_T_hat"][2:] - g["ude_T_hat"][2:]).max() < 0.01
+        assert np.abs(tr["ude_perp_err"][2:].T - g["ude_perp_err"][:, 2:]).max() < 0.01
+    # and the headline numbers of ../shared/reference/README.md follow
+    err = np.linalg.norm(tr["payload_error"], axis=1)
+    assert abs(err[-1] - np.linalg.norm(g["x"][-1, :3] - g["xstar"][-1, :3])) < 2e-3
