@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import json
 import os
 import pickle
 import re
@@ -60,9 +61,12 @@ def _safe_load(data: bytes, name: str) -> Any:
             return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:
         m = re.search(r"Unsupported global: GLOBAL ([\w.]+)", str(e))
-        what = f" (it references {m.group(1)})" if m else ""
+        if m is None:  # not a pickle at all, e.g. random bytes read by the legacy format
+            first = str(e).strip().splitlines()[-1][:200]
+            raise CheckpointError(f"{name}: unreadable or truncated checkpoint ({first})") from None
         raise CheckpointError(
-            f"{name}: refused, loading it would execute pickled code{what}; save a state_dict instead"
+            f"{name}: refused, loading it would execute pickled code (it references {m.group(1)});"
+            " save a state_dict instead"
         ) from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError, AttributeError, TypeError) as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
@@ -175,7 +179,8 @@ def save_checkpoint(
         "version": FORMAT_VERSION,
         "controller": {"arch": model.arch, "f_b": model.f_b, "a": model.a, "w_lb": model.w_lb},
         "state_dict": {k: v.detach().cpu().to(dtype or v.dtype).clone() for k, v in model.state_dict().items()},
-        "card": card or {},
+        # Through JSON so the card holds plain types only (a str subclass would pickle as a class).
+        "card": json.loads(json.dumps(card or {})),
     }
     buf = io.BytesIO()
     torch.save(obj, buf)

@@ -1,0 +1,156 @@
+"""The CLI and the checkpoint loader: normal use, and every bad input a one-line error."""
+
+from __future__ import annotations
+
+import io
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from sim_core.ccm.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from sim_core.ccm.model import CCMModel
+
+from conftest import REPO, SHARED
+
+AUTHORS = SHARED / "reference" / "acc2026_model_best.pth.tar"
+PICKLED = SHARED / "reference" / "acc2026_controller_best_pickled_module.pth.tar"
+
+
+def slungsim(*args, timeout=300):
+    return subprocess.run(
+        [sys.executable, "-m", "sim_core.cli", *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=REPO
+    )
+
+
+def test_authors_checkpoint_matches_their_samples():
+    model, info = load_checkpoint(AUTHORS, f_b=5.0)
+    d = np.load(SHARED / "reference" / "dynamics_samples.npz")
+    u = model.control(torch.tensor(d["x"]), torch.tensor(d["x_ref"]), torch.tensor(d["u_ref"]))
+    assert np.abs(u.numpy() - d["u_ccm"]).max() < 1e-6
+    assert np.abs(model.metric(torch.tensor(d["x"])).numpy() - d["W"]).max() < 1e-6
+    assert info["format"] == "acc2026" and info["precs"]["p1"] == 0.0
+
+
+def test_pickled_module_is_refused_without_running_it(tmp_path, monkeypatch):
+    # if the loader unpickled it, importing the authors' module would be attempted
+    with pytest.raises(CheckpointError, match="execute pickled code"):
+        load_checkpoint(PICKLED)
+    assert "model_MUAV_point_mass" not in sys.modules
+
+
+def _bytes_of(obj) -> bytes:
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return buf.getvalue()
+
+
+def test_bad_checkpoints_are_refused_with_reasons(tmp_path):
+    good = AUTHORS.read_bytes()
+    cases = {
+        "truncated": (good[: len(good) // 2], "unreadable or truncated"),
+        "garbage": (b"not a checkpoint at all" * 10, "unreadable or truncated"),
+        "empty": (b"", "empty"),
+        "not a dict": (_bytes_of([1, 2, 3]), "not a checkpoint dict"),
+        "unknown keys": (_bytes_of({"weights": torch.zeros(3)}), "neither a slungsim checkpoint"),
+    }
+    sd = CCMModel().state_dict()
+    sd["model_W.0.weight"] = torch.zeros(128, 16)
+    cases["wrong shape"] = (_bytes_of({"format": "slungsim-ccm", "version": 1, "controller": {}, "state_dict": sd}), "has shape")
+    sd = CCMModel().state_dict()
+    sd["model_u_w1.2.bias"] = torch.full_like(sd["model_u_w1.2.bias"], float("nan"))
+    cases["nan"] = (_bytes_of({"format": "slungsim-ccm", "version": 1, "controller": {}, "state_dict": sd}), "NaN")
+    for name, (data, msg) in cases.items():
+        with pytest.raises(CheckpointError, match=msg):
+            load_checkpoint(data)
+    with pytest.raises(CheckpointError, match="limit"):
+        load_checkpoint(good, max_bytes=1000)
+    with pytest.raises(CheckpointError, match="no such"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_our_format_roundtrip(tmp_path):
+    m, _ = load_checkpoint(AUTHORS)
+    save_checkpoint(tmp_path / "m.pt", m, card={"note": "x"})
+    m2, info = load_checkpoint(tmp_path / "m.pt")
+    x = torch.randn(4, 18, dtype=torch.float64)
+    assert torch.equal(m.metric(x), m2.metric(x)) and info["card"] == {"note": "x"}
+
+
+def test_simulate_writes_traces_csv_plot_and_summary(tmp_path):
+    out = tmp_path / "tr.npz"
+    r = slungsim("simulate", "--trajectory", "circle", "--duration", "0.5", "--checkpoint", AUTHORS, "--out", out,
+                 "--csv", tmp_path / "tr.csv", "--plot", tmp_path / "fig.png", "--quiet")
+    assert r.returncode == 0, r.stderr
+    import json
+
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    assert {"final_error_m", "max_error_m", "rms_error_m", "steps_per_s"} <= summary.keys()
+    d = np.load(out)
+    assert d["t"].shape == (50,) and d["x"].shape == (50, 18) and d["x_ref"].shape == (50, 18)
+    assert d["zeta_applied"].shape == (50, 9) and d["ude_T_err"].shape == (50,) and d["ude_perp_err"].shape == (50, 3)
+    assert np.all(np.diff(d["t"]) > 0)
+    assert (tmp_path / "fig.png").stat().st_size > 10_000
+    header = (tmp_path / "tr.csv").read_text().splitlines()[0]
+    assert header.startswith("t,x_0,")
+
+
+def test_simulate_batch_has_leading_dimension(tmp_path):
+    x0 = np.tile(np.load(SHARED / "reference" / "golden_hover_ude_on.npz")["xinit"], (3, 1))
+    x0[1, :3] += 0.2
+    np.save(tmp_path / "x0.npy", x0)
+    r = slungsim("simulate", "--trajectory", "hover", "--duration", "0.2", "--x0", tmp_path / "x0.npy",
+                 "--out", tmp_path / "b.npz", "--quiet", "--checkpoint", AUTHORS)
+    assert r.returncode == 0, r.stderr
+    d = np.load(tmp_path / "b.npz")
+    assert d["x"].shape == (3, 20, 18) and d["ude_T_err"].shape == (3, 20)
+    assert not np.allclose(d["x"][0], d["x"][1])
+
+
+@pytest.mark.parametrize(
+    "args, expect",
+    [
+        (["simulate", "--trajectory", "loop"], "invalid choice"),
+        (["simulate", "--out", "o.npz", "--dt", "-1"], "outside"),
+        (["simulate", "--out", "o.npz", "--duration", "abc"], "not a number"),
+        (["simulate", "--out", "o.npz", "--disturbance", "1,2,3"], "12 finite"),
+        (["simulate", "--out", "o.npz", "--noise-std", "1", "--noise-uniform", "1"], "not allowed with"),
+        (["simulate", "--out", "o.npz", "--checkpoint", PICKLED], "execute pickled code"),
+        (["simulate", "--out", "o.npz", "--checkpoint", SHARED / "reference" / "dynamics_samples.npz"], "unreadable"),
+        (["simulate", "--out", "o.npz", "--checkpoint", "/nonexistent.pt"], "no such"),
+        (["frobnicate"], "invalid choice"),
+    ],
+)
+def test_bad_input_is_one_line_and_nonzero(args, expect, tmp_path):
+    r = slungsim(*args)
+    assert r.returncode != 0
+    lines = [ln for ln in r.stderr.strip().splitlines() if not ln.startswith("note:")]
+    assert len(lines) == 1, r.stderr
+    assert expect in lines[0] and "Traceback" not in r.stderr
+
+
+def test_bad_x0_files(tmp_path):
+    np.save(tmp_path / "short.npy", np.zeros(17))
+    bad = np.zeros(18)
+    bad[3] = 1.5  # |r_1| > l: no cable can do that
+    np.save(tmp_path / "outside.npy", bad)
+    (tmp_path / "junk.npy").write_text("junk")
+    for f, msg in [("short.npy", "shape"), ("outside.npy", "outside the model's domain"), ("junk.npy", "cannot read")]:
+        r = slungsim("simulate", "--x0", tmp_path / f, "--out", tmp_path / "o.npz", "--checkpoint", AUTHORS, "--quiet")
+        assert r.returncode != 0 and msg in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_divergence_is_reported_not_hidden(tmp_path):
+    """A push far beyond what the controller can hold drives a cable out of the model's domain."""
+    dist = ",".join(["60", "0", "0"] + ["0"] * 9)
+    r = slungsim("simulate", "--trajectory", "hover", "--duration", "5", "--disturbance", dist, "--no-noise",
+                 "--no-ude", "--out", tmp_path / "o.npz", "--checkpoint", AUTHORS, "--quiet")
+    assert r.returncode == 3, r.stderr
+    assert "left the model's domain" in r.stderr
+    d = np.load(tmp_path / "o.npz")
+    assert not d["alive"].all()
+    x = d["x"]
+    assert np.isfinite(x).all()  # frozen at the last good state, never garbage
+    assert (np.linalg.norm(x[:, 3:9].reshape(-1, 3, 2), axis=-1) < 0.98).all()
