@@ -30,7 +30,9 @@ START_TIMEOUT_S = 15.0
 def _bind(host: str, port: int) -> socket.socket:
     """A listening socket; binding it here makes a busy port an error, not a silent move."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    sock = socket.socket(family, socket.SOCK_STREAM)
+    # proto given explicitly: asyncio sets TCP_NODELAY on accepted sockets only when proto is TCP
+    # (without it, Nagle + delayed ACK add ~40 ms to every response).
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     try:
         sock.bind((host, port))
