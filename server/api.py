@@ -49,6 +49,7 @@ from server.schemas import (
 
 DEFAULT_SIGNALS = ("payload_error", "ude_T_err", "ude_perp_err")
 _JSON_BODY_MAX = 64 * 1024
+_INLINE_VALUES = 20_000
 _MULTIPART_OVERHEAD = 64 * 1024
 
 _CHECKPOINT_BODY = {
@@ -156,7 +157,7 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
         return DisturbanceList(active=active_disturbances(runner.latest))
 
     @app.get("/traces", responses=_TRACES_RESPONSES)
-    def traces(
+    async def traces(
         since: float | None = Query(None, ge=-1e7, le=1e7, description="only rows with t > since [s]"),
         signals: str = Query(
             ",".join(DEFAULT_SIGNALS), max_length=1000, description=f"comma-separated: {', '.join(SIGNALS)}"
@@ -166,9 +167,12 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
         """The ring buffer (10 min at 100 Hz) of the current run, scenario 0."""
         names = parse_signals(signals)
         data = runner.traces(since=since, signals=names)
-        if format == "csv":
-            return Response(traces_csv(data, names), media_type="text/csv")
-        return Response(traces_json(data), media_type="application/json")
+        encode = (lambda: traces_csv(data, names)) if format == "csv" else (lambda: traces_json(data))
+        # Pollers ask for a few new rows: encode inline. A long history goes to a worker thread
+        # so it does not hold up the event loop's other requests.
+        values = sum(v.size for v in data.values())
+        body = encode() if values <= _INLINE_VALUES else await run_in_threadpool(encode)
+        return Response(body, media_type="text/csv" if format == "csv" else "application/json")
 
     @app.get("/checkpoints", response_model=CheckpointList)
     def list_checkpoints() -> CheckpointList:
