@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import re
 import shutil
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Callable, TypeVar
@@ -10,6 +14,7 @@ from typing import Callable, TypeVar
 from server.checkpoints import FALLBACK_NAME, MODELS_DIR
 
 T = TypeVar("T")
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def models_copy(dst: Path) -> Path:
@@ -33,3 +38,33 @@ def wait_until(probe: Callable[[], T | None], *, timeout: float, what: str, ever
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout} s waiting for {what}")
         time.sleep(every)
+
+
+def spawn_serve(*args: str, timeout: float = 60.0) -> tuple[subprocess.Popen, str, str, list[str]]:
+    """Start ``python -m server.app`` on free ports; returns (process, scene URL, API URL, banner)."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "server.app", "--api-port", "0", "--viser-port", "0", *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    lines: list[str] = []
+    scene = api = None
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not (scene and api):
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if m := re.search(r"scene\s+(http://\S+)", line):
+            scene = m.group(1)
+        if m := re.search(r"API\s+(http://\S+)", line):
+            api = m.group(1)
+    if not (scene and api):
+        proc.kill()
+        proc.wait()
+        raise RuntimeError("serve did not print its URLs:\n" + "".join(lines))
+    return proc, scene, api, lines
+

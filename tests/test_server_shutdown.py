@@ -2,50 +2,19 @@
 
 from __future__ import annotations
 
-import os
-import re
 import signal
 import socket
 import subprocess
 import sys
-import time
-from pathlib import Path
 
 import httpx
 import pytest
 
-from server.testing import wait_until
-
-ROOT = Path(__file__).resolve().parents[1]
+from server.testing import ROOT, spawn_serve, wait_until
 
 
-def _start(*args: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "server.app", "--api-port", "0", "--viser-port", "0", *args],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-
-
-def _urls(proc: subprocess.Popen, timeout: float = 60.0) -> tuple[str, str, list[str]]:
-    """Read the banner until both URLs are printed."""
-    lines: list[str] = []
-    deadline = time.monotonic() + timeout
-    scene = api = None
-    while time.monotonic() < deadline and not (scene and api):
-        line = proc.stdout.readline()
-        if not line:
-            break
-        lines.append(line)
-        if m := re.search(r"scene\s+(http://\S+)", line):
-            scene = m.group(1)
-        if m := re.search(r"API\s+(http://\S+)", line):
-            api = m.group(1)
-    assert scene and api, "".join(lines)
-    return scene, api, lines
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "server.app", *args], cwd=ROOT, capture_output=True, text=True, timeout=60)
 
 
 def _port(url: str) -> int:
@@ -53,9 +22,8 @@ def _port(url: str) -> int:
 
 
 def test_sigint_stops_everything_and_frees_both_ports():
-    proc = _start()
+    proc, scene, api, lines = spawn_serve()
     try:
-        scene, api, lines = _urls(proc)
         assert scene.startswith("http://127.0.0.1:") and api.startswith("http://127.0.0.1:")  # local by default
         t0 = httpx.get(f"{api}/health", timeout=10).json()["t"]
         s = wait_until(lambda: (s := httpx.get(f"{api}/state", timeout=10).json())["t"] > t0 and s, timeout=20, what="flight")
@@ -77,12 +45,10 @@ def test_sigint_stops_everything_and_frees_both_ports():
 
 
 def test_bad_arguments_are_refused_with_a_reason():
-    proc = _start("--checkpoint", "../secret")
-    out, _ = proc.communicate(timeout=60)
-    assert proc.returncode == 2 and "outside models/" in out, out
-    proc = _start("--trajectory", "spiral")
-    out, _ = proc.communicate(timeout=60)
-    assert proc.returncode == 2 and "invalid choice" in out, out
+    proc = _run("--api-port", "0", "--viser-port", "0", "--checkpoint", "../secret")
+    assert proc.returncode == 2 and "outside models/" in proc.stderr, proc.stdout + proc.stderr
+    proc = _run("--trajectory", "spiral")
+    assert proc.returncode == 2 and "invalid choice" in proc.stderr, proc.stderr
 
 
 def test_a_busy_port_is_an_error_not_a_silent_move():
@@ -90,17 +56,11 @@ def test_a_busy_port_is_an_error_not_a_silent_move():
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        proc = subprocess.run(
-            [sys.executable, "-m", "server.app", "--api-port", "0", "--viser-port", str(port)],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
+        proc = _run("--api-port", "0", "--viser-port", str(port))
     assert proc.returncode == 2 and f"{port}" in proc.stderr, proc.stdout + proc.stderr
 
 
 @pytest.mark.parametrize("flag", ["--api-port", "--viser-port"])
 def test_port_range(flag):
-    proc = subprocess.run([sys.executable, "-m", "server.app", flag, "70000"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    proc = _run(flag, "70000")
     assert proc.returncode == 2 and "outside 0..65535" in proc.stderr
