@@ -12,6 +12,7 @@ references. Reported per sample set:
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any
 
@@ -30,7 +31,8 @@ def evaluate(model: CCMModel, s: Samples, *, lam: float, chunk: int = 4096) -> d
 
     Returns a dict of floats plus ``"max_eig"`` (N,) and ``"max_rate"`` (N,) tensors.
     """
-    model = model.to(torch.float64)
+    if next(model.parameters()).dtype != torch.float64:
+        model = copy.deepcopy(model).to(torch.float64)  # the caller's model stays as it is
     s = s.to(torch.float64)
     max_eig, max_eig0, max_rate, max_c1 = [], [], [], []
     c2_sq = torch.zeros((), dtype=torch.float64)
@@ -45,8 +47,12 @@ def evaluate(model: CCMModel, s: Samples, *, lam: float, chunk: int = 4096) -> d
             c2_sq = c2_sq + c.C2.square().sum((-1, -2)).sum(0).sum()
             c2_max = torch.maximum(c2_max, c.C2.abs().max())
     max_eig, max_eig0, max_rate, max_c1 = (torch.cat(v) for v in (max_eig, max_eig0, max_rate, max_c1))
-    q = torch.tensor(QUANTILES, dtype=torch.float64)
     finite = bool(torch.isfinite(max_eig).all() and torch.isfinite(max_rate).all())
+
+    def quantiles(v: torch.Tensor) -> dict[str, float] | None:
+        q = torch.tensor(QUANTILES, dtype=torch.float64)
+        return dict(zip(map(str, QUANTILES), torch.quantile(v, q).tolist())) if finite else None
+
     return {
         "n": len(s),
         "lam": lam,
@@ -56,15 +62,9 @@ def evaluate(model: CCMModel, s: Samples, *, lam: float, chunk: int = 4096) -> d
         "c2_residual": (c2_sq / len(s)).item(),
         "c2_max_abs": c2_max.item(),
         "finite": finite,
-        "max_eig_quantiles": dict(zip(map(str, QUANTILES), torch.quantile(max_eig, q).tolist()))
-        if finite
-        else None,
-        "max_eig_quantiles_lam0": dict(zip(map(str, QUANTILES), torch.quantile(max_eig0, q).tolist()))
-        if finite
-        else None,
-        "max_rate_quantiles": dict(zip(map(str, QUANTILES), torch.quantile(max_rate, q).tolist()))
-        if finite
-        else None,
+        "max_eig_quantiles": quantiles(max_eig),
+        "max_eig_quantiles_lam0": quantiles(max_eig0),
+        "max_rate_quantiles": quantiles(max_rate),
         "max_eig": max_eig,
         "max_rate": max_rate,
     }

@@ -105,3 +105,8 @@ class Samples:
 
     def index(self, idx: torch.Tensor | slice) -> "Samples":
         return Samples(self.x[idx], self.x_ref[idx], self.u_ref[idx], self.terms.index(idx))
+
+    @staticmethod
+    def cat(parts: list["Samples"]) -> "Samples":
+        cols = (torch.cat([getattr(q, k) for q in parts]) for k in ("x", "x_ref", "u_ref"))
+        return Samples(*cols, DynamicsTerms.cat([q.terms for q in parts]))

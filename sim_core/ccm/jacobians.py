@@ -78,17 +78,21 @@ class DynamicsTerms:
     def index(self, idx: torch.Tensor | slice) -> "DynamicsTerms":
         return DynamicsTerms(self.f[idx], self.b[idx], self.dfv[idx], self.db[idx])
 
+    @staticmethod
+    def cat(parts: list["DynamicsTerms"]) -> "DynamicsTerms":
+        return DynamicsTerms(*(torch.cat([getattr(t, k) for t in parts]) for k in ("f", "b", "dfv", "db")))
+
     def drift_jacobian(self) -> torch.Tensor:
         """Full df/dx: (B, 18, 18)."""
         B = self.f.shape[0]
-        top = torch.zeros(B, 9, N_STATE, dtype=self.f.dtype)
-        top[:, :, VELOCITIES] = torch.eye(9, dtype=self.f.dtype)
+        top = self.f.new_zeros(B, 9, N_STATE)
+        top[:, :, VELOCITIES] = torch.eye(9, dtype=self.f.dtype, device=self.f.device)
         return torch.cat([top, torch.nn.functional.pad(self.dfv, (NET_INPUT.start, 0))], 1)
 
     def control_jacobian(self) -> torch.Tensor:
         """Full dG/dx as (B, 18, 9, 18): [b, i, k] = d G[b, i] / d x_k."""
         B = self.f.shape[0]
-        out = torch.zeros(B, N_STATE, 9, N_STATE, dtype=self.f.dtype)
+        out = self.f.new_zeros(B, N_STATE, 9, N_STATE)
         out[:, 9:, :, CABLE_PROJ] = self.db.permute(0, 1, 3, 2)
         return out
 
@@ -111,7 +115,7 @@ def dynamics_terms(x: torch.Tensor, p: PhysicalParams, *, chunk: int = 16384) ->
                 cols_b.append(dbk)
         f = torch.cat([xc[:, VELOCITIES], fv], -1)
         parts.append(DynamicsTerms(f, b, torch.stack(cols_f, -1), torch.stack(cols_b, -2)))
-    return DynamicsTerms(*(torch.cat([getattr(t, k) for t in parts]) for k in ("f", "b", "dfv", "db")))
+    return DynamicsTerms.cat(parts)
 
 
 def loop_jacobian(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor, *, create_graph: bool = False) -> torch.Tensor:

@@ -19,8 +19,10 @@ from dataclasses import dataclass
 import torch
 
 from sim_core.ccm.data import Samples
-from sim_core.ccm.jacobians import controller_jacobian
+from sim_core.ccm.jacobians import controller_jacobian, loop_jacobian
 from sim_core.ccm.model import CCMModel
+from sim_core.dynamics import control_affine
+from sim_core.params import PhysicalParams
 from sim_core.state import CABLE_PROJ, NET_INPUT, POSITIONS, VELOCITIES
 
 Q_BLOCK = POSITIONS  # G_ann^T X G_ann = X[:9, :9]
@@ -97,6 +99,47 @@ def rates(c: Conditions) -> tuple[torch.Tensor, torch.Tensor]:
     )
 
 
+def active_samples(c: Conditions, *, lam: float, w_ub: float, margin: float) -> torch.Tensor:
+    """(B,) bool: samples where any hinge of ``training_loss`` is non-zero."""
+    with torch.no_grad():
+        mu, nu = rates(c)
+        return (
+            (mu[:, -1] + 2 * lam + margin > 0)
+            | (nu[:, -1] + 2 * lam + margin > 0)
+            | (torch.linalg.eigvalsh(c.W)[:, -1] > w_ub)
+        )
+
+
+def batch_loss(
+    model: CCMModel, s: Samples, *, lam: float, w_ub: float, margin: float, c2_weight: float = 1.0
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """``training_loss`` of the batch, with the same value and gradient, computed cheaply.
+
+    With C2 built into the metric every term is a hinge, so samples that satisfy all conditions
+    contribute nothing: a no-grad pass finds the active ones and only those are differentiated.
+    Otherwise (the C2 penalty is active everywhere) the whole batch is differentiated.
+    """
+    if not model.c2_by_construction:
+        return training_loss(conditions(model, s, with_c2=True), lam=lam, w_ub=w_ub, margin=margin, c2_weight=c2_weight)
+    with torch.no_grad():
+        c = conditions(model, s)
+        mu, nu = rates(c)
+        act = active_samples(c, lam=lam, w_ub=w_ub, margin=margin)
+    idx = act.nonzero().squeeze(-1)
+    stats = {
+        "p1": (mu[:, -1] < -2 * lam).double().mean().item(),
+        "p2": (nu[:, -1] < -2 * lam).double().mean().item(),
+        "active": idx.numel() / len(s),
+    }
+    if idx.numel() == 0:
+        zero = sum(q.sum() for q in model.parameters()) * 0.0  # keeps backward() valid
+        return zero, {"contraction": 0.0, "dual1": 0.0, "bound": 0.0, **stats}
+    loss, parts = training_loss(conditions(model, s.index(idx)), lam=lam, w_ub=w_ub, margin=margin)
+    frac = idx.numel() / len(s)
+    parts = {k: v * frac for k, v in parts.items() if k not in ("p1", "p2")}
+    return loss * frac, {**parts, **stats}
+
+
 def training_loss(
     c: Conditions, *, lam: float, w_ub: float, margin: float, c2_weight: float = 1.0
 ) -> tuple[torch.Tensor, dict[str, float]]:
@@ -118,3 +161,34 @@ def training_loss(
         parts["p1"] = (mu[:, -1] < -2 * lam).double().mean().item()
         parts["p2"] = (nu[:, -1] < -2 * lam).double().mean().item()
     return loss, parts
+
+
+def reference_conditions(model: CCMModel, s: Samples, p: PhysicalParams, *, with_c2: bool = False) -> Conditions:
+    """The same conditions built the plain way: every Jacobian by a loop of ``autograd.grad``
+    (dynamics included, recomputed per call) and full 18x18 products, as C3M does.
+
+    Test oracle for ``conditions`` and the benchmark baseline; differentiable in the parameters.
+    """
+    x, x_ref, u_ref = s.x, s.x_ref, s.u_ref
+    f, G, _ = control_affine(x, p)
+    Jf = loop_jacobian(lambda xx: control_affine(xx, p)[0], x)  # (B, 18, 18)
+    JG = loop_jacobian(lambda xx: control_affine(xx, p)[1], x)  # (B, 18, 9, 18)
+    u = model.control(x, x_ref, u_ref)
+    K = loop_jacobian(lambda xx: model.control(xx, x_ref, u_ref), x, create_graph=True)
+    A = Jf + torch.einsum("bijk,bj->bik", JG, u)
+    Acl = A + G @ K
+    W = model.metric(x)
+    JW = loop_jacobian(model.metric, x, create_graph=True)  # (B, 18, 18, 18)
+    xdot = f + (G @ u.unsqueeze(-1)).squeeze(-1)
+    Q0 = -torch.einsum("bijk,bk->bij", JW, xdot) + Acl @ W + W @ Acl.transpose(-1, -2)
+    C1_full = -torch.einsum("bijk,bk->bij", JW, f) + Jf @ W + W @ Jf.transpose(-1, -2)
+    C2 = None
+    if with_c2:
+        C2 = torch.stack(
+            [
+                torch.einsum("bijk,bk->bij", JW, G[:, :, i]) - JG[:, :, i] @ W - W @ JG[:, :, i].transpose(-1, -2)
+                for i in range(G.shape[-1])
+            ],
+            1,
+        )[:, :, Q_BLOCK, Q_BLOCK]
+    return Conditions(W, Q0, C1_full[:, Q_BLOCK, Q_BLOCK], C2)

@@ -26,12 +26,13 @@ from tqdm import tqdm
 from sim_core.ccm import certify as cert
 from sim_core.ccm.checkpoint import CheckpointError, load_plain, save_checkpoint
 from sim_core.ccm.data import Samples, generator, sample_training
-from sim_core.ccm.losses import conditions, training_loss
+from sim_core.ccm.losses import batch_loss, conditions, training_loss
 from sim_core.ccm.model import ARCHS, CCMModel, build_model
 from sim_core.params import PhysicalParams
 
 STATE_FORMAT = "slungsim-ccm-train-state"
 MAX_STATE_BYTES = 256 * 1024 * 1024
+DATA_CHUNK = 32768
 
 
 class TrainError(RuntimeError):
@@ -44,10 +45,10 @@ class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     arch: Literal[ARCHS] = Field("c3m-structured", description="metric architecture")
-    n_train: int = Field(131072, ge=1, le=4_194_304, description="training samples")
+    n_train: int = Field(262144, ge=1, le=4_194_304, description="training samples")
     n_val: int = Field(8192, ge=1, le=1_048_576, description="validation samples (model selection)")
-    batch: int = Field(1024, ge=1, le=65536)
-    epochs: int = Field(20, ge=1, le=10000)
+    batch: int = Field(256, ge=1, le=65536)
+    epochs: int = Field(24, ge=1, le=10000)
     lr: float = Field(1e-3, gt=0, le=1.0, description="initial learning rate (Adam)")
     lr_final: float = Field(5e-5, ge=0, le=1.0, description="learning rate at the last step (cosine decay)")
     warmup_steps: int = Field(100, ge=0, le=1_000_000, description="linear warm-up steps")
@@ -61,8 +62,9 @@ class TrainConfig(BaseModel):
     a: float = Field(0.3, gt=0, le=10, description="saturation factor")
     seed: int = Field(0, ge=0, le=2**31 - 1)
     device: str = Field("cpu", pattern=r"^(cpu|cuda(:\d+)?)$")
-    dtype: Literal["float32", "float64"] = "float64"
-    threads: int | None = Field(None, ge=1, le=256, description="torch intra-op threads (default: torch's)")
+    dtype: Literal["float32", "float64"] = Field("float32", description="training precision (certification is float64)")
+    # One thread: on a shared 2-core machine two OpenMP threads stall each other under load.
+    threads: int | None = Field(1, ge=1, le=256, description="torch intra-op threads (null: torch's default)")
     certify_samples: int = Field(32768, ge=0, le=1_048_576, description="held-out samples in the card (0: skip)")
     certify_horizon_s: float = Field(63.0, gt=0, le=1000, description="span of the references certified")
 
@@ -147,10 +149,15 @@ def _validate(model: CCMModel, val: Samples, cfg: TrainConfig) -> dict[str, floa
     return {k: v / len(val) for k, v in sums.items()}
 
 
+def _build(n: int, stream: str, cfg: TrainConfig, p: PhysicalParams, dtype: torch.dtype) -> Samples:
+    # Model terms are computed in float64 and cast chunk by chunk, bounding the peak memory.
+    x, x_ref, u_ref = sample_training(n, generator(stream, cfg.seed), p)
+    parts = [Samples.build(*(v[i : i + DATA_CHUNK] for v in (x, x_ref, u_ref)), p).to(dtype) for i in range(0, n, DATA_CHUNK)]
+    return Samples.cat(parts)
+
+
 def _build_data(cfg: TrainConfig, p: PhysicalParams, dtype: torch.dtype) -> tuple[Samples, Samples]:
-    train = Samples.build(*sample_training(cfg.n_train, generator("train", cfg.seed), p), p)
-    val = Samples.build(*sample_training(cfg.n_val, generator("validate", cfg.seed), p), p)
-    return train.to(dtype), val.to(dtype)
+    return _build(cfg.n_train, "train", cfg, p, dtype), _build(cfg.n_val, "validate", cfg, p, dtype)
 
 
 def train(
@@ -204,7 +211,6 @@ def train(
     data_s = time.perf_counter() - t0
     steps_per_epoch = math.ceil(cfg.n_train / cfg.batch)
     total = steps_per_epoch * cfg.epochs
-    with_c2 = not model.c2_by_construction
 
     for epoch in range(start_epoch, cfg.epochs):
         perm = torch.randperm(cfg.n_train, generator=torch.Generator().manual_seed(cfg.seed * 100003 + epoch))
@@ -216,12 +222,8 @@ def train(
             for g in opt.param_groups:
                 g["lr"] = lr_at(cfg, step, total)
             idx = perm[k * cfg.batch : (k + 1) * cfg.batch].to(device)
-            loss, parts = training_loss(
-                conditions(model, train_set.index(idx), with_c2=with_c2),
-                lam=cfg.lam,
-                w_ub=cfg.w_ub,
-                margin=cfg.margin,
-                c2_weight=cfg.c2_weight,
+            loss, parts = batch_loss(
+                model, train_set.index(idx), lam=cfg.lam, w_ub=cfg.w_ub, margin=cfg.margin, c2_weight=cfg.c2_weight
             )
             if not math.isfinite(loss.item()):
                 bad = ", ".join(k2 for k2, v in parts.items() if not math.isfinite(v)) or "loss"
@@ -274,13 +276,13 @@ def train(
         "history": history,
         "train_wall_s": train_wall,
         "code_version": code_version(),
-        "torch": torch.__version__,
+        "torch": str(torch.__version__),
         "platform": f"{platform.machine()} {platform.system()}, {torch.get_num_threads()} threads",
     }
     if cfg.certify_samples:
         t1 = time.perf_counter()
         rep = cert.certify(
-            final.to(torch.float64), samples=cfg.certify_samples, lam=cfg.lam, seed=cfg.seed,
+            final, samples=cfg.certify_samples, lam=cfg.lam, seed=cfg.seed,
             horizon_s=cfg.certify_horizon_s, p=p,
         )
         card["certification"] = cert.public(rep)

@@ -1,0 +1,171 @@
+"""``train`` / ``certify`` subcommands: outputs, resume, and one-line errors on bad input."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from sim_core.ccm import cli, train as train_mod
+from sim_core.ccm.checkpoint import load_checkpoint, save_checkpoint
+from sim_core.ccm.model import build_model
+
+ROOT = Path(__file__).resolve().parents[1]
+AUTHORS = "/work/shared/reference/acc2026_model_best.pth.tar"
+TINY = {
+    "n_train": 256,
+    "n_val": 64,
+    "batch": 128,
+    "epochs": 1,
+    "warmup_steps": 1,
+    "certify_samples": 64,
+    "certify_horizon_s": 0.5,
+}
+
+
+def _write(path: Path, obj) -> Path:
+    path.write_text(json.dumps(obj))
+    return path
+
+
+def _one_line_error(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert err and "\n" not in err and "Traceback" not in err, err
+    return err
+
+
+def test_train_one_epoch_writes_checkpoint_and_card(tmp_path, capsys):
+    cfg = _write(tmp_path / "tiny.json", TINY)
+    out = tmp_path / "tiny.pt"
+    assert cli.main(["train", "--config", str(cfg), "--out", str(out), "--quiet", "--seed", "3"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    model, info = load_checkpoint(out)
+    card = json.loads(out.with_suffix(".json").read_text())
+    assert card["sha256"] == hashlib.sha256(out.read_bytes()).hexdigest() == info["sha256"]
+    assert card["config"]["seed"] == 3 and card["seed"] == 3  # the flag overrides the file
+    assert card["data"]["n_train"] == 256 and len(card["history"]) == 1
+    assert card["train_wall_s"] > 0 and card["code_version"]
+    assert card["certification"]["training_distribution"]["n"] == 64
+    assert model.arch == "c3m-structured" and model.f_b == 3.0 and model.a == 0.3
+    assert not train_mod.state_path(out).exists()  # a finished run leaves nothing to resume
+
+
+def test_resume_continues_to_the_same_result(tmp_path, monkeypatch):
+    cfg = train_mod.TrainConfig(**{**TINY, "epochs": 2, "certify_samples": 0})
+    straight = tmp_path / "straight.pt"
+    train_mod.train(cfg, straight, progress=False)
+
+    resumed = tmp_path / "resumed.pt"
+    real_validate, calls = train_mod._validate, []
+
+    def stop_in_second_epoch(*a, **kw):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real_validate(*a, **kw)
+
+    monkeypatch.setattr(train_mod, "_validate", stop_in_second_epoch)
+    with pytest.raises(KeyboardInterrupt):
+        train_mod.train(cfg, resumed, progress=False)
+    assert train_mod.state_path(resumed).exists() and not resumed.exists()
+    monkeypatch.setattr(train_mod, "_validate", real_validate)
+
+    cfg_file = _write(tmp_path / "c.json", json.loads(cfg.model_dump_json()))
+    assert cli.main(["train", "--config", str(cfg_file), "--out", str(resumed), "--resume", "--quiet"]) == 0
+    a, _ = load_checkpoint(straight)
+    b, _ = load_checkpoint(resumed)
+    for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.equal(va, vb), k
+    assert len(json.loads(resumed.with_suffix(".json").read_text())["history"]) == 2
+
+
+@pytest.mark.parametrize(
+    "content, fragment",
+    [
+        ({"n_train": -5}, "n_train"),
+        ({"no_such_field": 1}, "no_such_field"),
+        ({"w_lb": 5.0, "w_ub": 1.0}, "w_lb"),
+        ("{not json", "JSON"),
+        ([1, 2], "JSON object"),
+    ],
+)
+def test_bad_config_is_a_one_line_error(tmp_path, capsys, content, fragment):
+    cfg = tmp_path / "bad.json"
+    cfg.write_text(content if isinstance(content, str) else json.dumps(content))
+    out = tmp_path / "m.pt"
+    assert cli.main(["train", "--config", str(cfg), "--out", str(out), "--quiet"]) != 0
+    assert fragment in _one_line_error(capsys)
+    assert not out.exists()
+
+
+def test_bad_flag_value_and_missing_resume_state(tmp_path, capsys):
+    out = tmp_path / "m.pt"
+    assert cli.main(["train", "--out", str(out), "--epochs", "zero"]) != 0
+    assert "epochs" in _one_line_error(capsys)
+    assert cli.main(["train", "--out", str(out), "--resume", "--n-train", "16"]) != 0
+    assert "resume" in _one_line_error(capsys)
+
+
+def test_nan_loss_stops_with_the_epoch_and_writes_no_model(tmp_path, capsys, monkeypatch):
+    real = train_mod.training_loss
+
+    def nan_loss(*a, **kw):
+        loss, parts = real(*a, **kw)
+        return loss * float("nan"), parts
+
+    monkeypatch.setattr(train_mod, "training_loss", nan_loss)
+    cfg = _write(tmp_path / "tiny.json", TINY)
+    out = tmp_path / "m.pt"
+    assert cli.main(["train", "--config", str(cfg), "--out", str(out), "--quiet"]) != 0
+    err = _one_line_error(capsys)
+    assert "epoch 1" in err and "non-finite" in err
+    assert not out.exists() and not out.with_suffix(".json").exists()
+
+
+def test_certify_reads_both_formats(tmp_path, capsys):
+    assert cli.main(["certify", AUTHORS, "--f-b", "5", "--samples", "256", "--no-envelope", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["settings"]["f_b"] == 5.0 and rep["checkpoint"]["format"] == "acc2026"
+    assert rep["training_distribution"]["p1_lam0"] < 0.05
+    ours = tmp_path / "ours.pt"
+    save_checkpoint(ours, build_model("c3m-structured"))
+    plot = tmp_path / "h.png"
+    assert cli.main(["certify", str(ours), "--samples", "128", "--horizon", "0.5", "--plot", str(plot)]) == 0
+    assert "envelope" in capsys.readouterr().out and plot.stat().st_size > 1000
+
+
+def test_certify_bad_checkpoints_are_one_line_errors(tmp_path, capsys):
+    good = tmp_path / "good.pt"
+    save_checkpoint(good, build_model("c3m-structured"))
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(good.read_bytes()[:3000])
+    obj = torch.load(good, weights_only=True)
+    obj["state_dict"]["model_W.2.weight"] = torch.zeros(5, 5)
+    mismatched = tmp_path / "mismatched.pt"
+    torch.save(obj, mismatched)
+    cases = [
+        (truncated, "truncated"),
+        (mismatched, "shape"),
+        (tmp_path / "missing.pt", "no such"),
+        ("/work/shared/reference/acc2026_controller_best_pickled_module.pth.tar", "pickled code"),
+    ]
+    for path, fragment in cases:
+        assert cli.main(["certify", str(path), "--samples", "8"]) != 0
+        assert fragment in _one_line_error(capsys)
+
+
+def test_module_entry_point_exits_cleanly_on_bad_input(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(os.urandom(512))
+    proc = subprocess.run(
+        [sys.executable, "-m", "sim_core.ccm.cli", "certify", str(bad)],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode != 0
+    assert proc.stderr.strip().count("\n") == 0 and "Traceback" not in proc.stderr

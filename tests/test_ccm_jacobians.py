@@ -1,0 +1,111 @@
+"""Vectorised Jacobians and conditions against the plain loop of autograd.grad."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from sim_core.ccm.data import Samples, generator, sample_envelope, sample_training
+from sim_core.ccm.jacobians import controller_jacobian, dynamics_terms, loop_jacobian
+from sim_core.ccm.losses import batch_loss, conditions, rates, reference_conditions, training_loss
+from sim_core.ccm.model import ARCHS, build_model
+from sim_core.dynamics import control_affine
+from sim_core.params import PhysicalParams
+
+P = PhysicalParams()
+
+
+@pytest.fixture(scope="module")
+def samples() -> Samples:
+    x, x_ref, u_ref = sample_training(6, generator("validate", 123), P)
+    return Samples.build(x, x_ref, u_ref, P)
+
+
+def _model(arch: str, seed: int = 0, scale: float = 1.0):
+    torch.manual_seed(seed)
+    m = build_model(arch).to(torch.float64)
+    with torch.no_grad():  # larger weights drive the tanh layers out of their linear range
+        for prm in m.parameters():
+            prm.mul_(scale)
+    return m
+
+
+@pytest.mark.parametrize("arch", ARCHS)
+@pytest.mark.parametrize("scale", [1.0, 3.0])
+def test_controller_jacobian_matches_loop(samples, arch, scale):
+    m = _model(arch, scale=scale)
+    u_fb, K = controller_jacobian(m, samples.x, samples.x_ref)
+    oracle = loop_jacobian(lambda xx: m.feedback(xx, samples.x_ref), samples.x)
+    torch.testing.assert_close(u_fb, m.feedback(samples.x, samples.x_ref), rtol=0, atol=1e-13)
+    assert K.abs().max() > 1e-3  # not trivially zero
+    torch.testing.assert_close(K, oracle, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("arch", ARCHS)
+def test_metric_directional_derivative_matches_loop(samples, arch):
+    m = _model(arch, seed=1, scale=2.0)
+    dirs = torch.randn(len(samples), 4, 18, dtype=torch.float64, generator=torch.Generator().manual_seed(5))
+    W, dW = m.metric_jvp(samples.x, dirs)
+    JW = loop_jacobian(m.metric, samples.x)  # (B, 18, 18, 18)
+    torch.testing.assert_close(W, m.metric(samples.x), rtol=0, atol=1e-13)
+    torch.testing.assert_close(dW, torch.einsum("bijk,bdk->bdij", JW, dirs), rtol=1e-10, atol=1e-11)
+
+
+def test_dynamics_terms_match_loop(samples):
+    x = samples.x
+    t = dynamics_terms(x, P, chunk=4)  # chunking must not change anything
+    f, G, _ = control_affine(x, P)
+    torch.testing.assert_close(t.f, f, rtol=0, atol=1e-14)
+    torch.testing.assert_close(t.b, G[:, 9:], rtol=0, atol=1e-14)
+    torch.testing.assert_close(t.drift_jacobian(), loop_jacobian(lambda xx: control_affine(xx, P)[0], x), rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(t.control_jacobian(), loop_jacobian(lambda xx: control_affine(xx, P)[1], x), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("arch", ARCHS)
+def test_conditions_match_reference(samples, arch):
+    m = _model(arch, seed=2)
+    fast = conditions(m, samples, with_c2=True)
+    ref = reference_conditions(m, samples, P, with_c2=True)
+    for name in ("W", "Q0", "C1_0", "C2"):
+        torch.testing.assert_close(getattr(fast, name), getattr(ref, name), rtol=1e-9, atol=1e-10, msg=name)
+
+
+def test_conditions_gradients_match_reference(samples):
+    """The trainer's parameter gradients equal those through the loop Jacobians."""
+    m = _model("c3m-structured", seed=3)
+    grads = []
+    for build in (lambda: conditions(m, samples), lambda: reference_conditions(m, samples, P)):
+        m.zero_grad()
+        c = build()
+        (c.Q(0.5).square().sum() + c.C1(0.5).square().sum()).backward()
+        grads.append(torch.cat([q.grad.flatten() for q in m.parameters()]))
+    torch.testing.assert_close(grads[0], grads[1], rtol=1e-8, atol=1e-9)
+
+
+def test_envelope_samples_are_near_the_references():
+    x, x_ref, u_ref = sample_envelope(30, generator("certify", 0), P, horizon_s=1.0)
+    assert x.shape == x_ref.shape == (30, 18) and u_ref.shape == (30, 9)
+    assert ((x - x_ref).abs()[:, :3] <= 0.5).all() and ((x - x_ref).abs()[:, 12:] <= 0.05).all()
+    assert (x_ref[:, 9:12].abs() <= 0.31).all()  # reference speeds of the three paths
+
+
+def test_active_set_loss_equals_full_batch():
+    """Differentiating only the samples with an active hinge changes neither value nor gradient."""
+    x, x_ref, u_ref = sample_training(64, generator("validate", 5), P)
+    s = Samples.build(x, x_ref, u_ref, P)
+    m = _model("c3m-structured", seed=4, scale=0.3)
+    # An untrained model violates everything; shift the hinge so that about half the samples pass.
+    with torch.no_grad():
+        mu, nu = rates(conditions(m, s))
+    kw = dict(lam=0.0, w_ub=10.0, margin=-float(torch.maximum(mu[:, -1], nu[:, -1]).median()))
+    results = []
+    for fn in (lambda: batch_loss(m, s, **kw), lambda: training_loss(conditions(m, s), **kw)):
+        m.zero_grad()
+        loss, parts = fn()
+        loss.backward()
+        results.append((loss.detach(), torch.cat([q.grad.flatten() for q in m.parameters()]), parts))
+    (l1, g1, p1), (l2, g2, p2) = results
+    assert 0.0 < p1["active"] < 1.0  # both kinds of samples are present
+    torch.testing.assert_close(l1, l2, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(g1, g2, rtol=1e-8, atol=1e-10)
+    assert p1["p1"] == p2["p1"] and p1["p2"] == p2["p2"]
