@@ -30,6 +30,7 @@ GUI_EVERY_S = 0.25  # status line, charts and control sync
 GUST_MS = 8.0
 GUST_S = (2.0, 0.5)  # duration, ramp
 DRONE_COLORS = ((230, 80, 60), (60, 170, 90), (70, 110, 230))
+_UNSET = object()
 
 
 def load_obj(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -76,6 +77,7 @@ class Scene:
         self._trail_t = -math.inf
         self._trajectory = ""
         self._wind_id: int | None = None
+        self._synced: dict[str, object] = {}  # sim state last shown in the GUI
         self._build_scene()
         self._build_gui()
 
@@ -284,20 +286,26 @@ class Scene:
     def _update_gui(self, p: Published) -> None:
         st = p.status
         self.status_md.content = status_markdown(p)
-        # Show what the API or another browser changed (our own callbacks ignore these syncs).
-        self.ude.value = st.ude_enabled
-        self.pause_btn.label = "Pause" if st.state == "running" else "Resume"
-        self.speed.value = min(max(st.speed, 0.1), 4.0)
-        self.trajectory.value = st.trajectory
+        # Show what the API or another browser changed. Only on a change of the sim's own state:
+        # rewriting every tick could overwrite a click whose command has not been applied yet.
+        self._sync("ude", st.ude_enabled, lambda v: setattr(self.ude, "value", v))
+        self._sync("pause", st.state == "running", lambda v: setattr(self.pause_btn, "label", "Pause" if v else "Resume"))
+        self._sync("speed", st.speed, lambda v: setattr(self.speed, "value", min(max(v, 0.1), 4.0)))
+        self._sync("trajectory", st.trajectory, lambda v: setattr(self.trajectory, "value", v))
         names = self._checkpoint_names()
         if tuple(names) != tuple(self.checkpoint.options):
             self.checkpoint.options = names
         if st.checkpoint.source == "models/" and st.checkpoint.name in names:
-            self.checkpoint.value = st.checkpoint.name
+            self._sync("checkpoint", st.checkpoint.name, lambda v: setattr(self.checkpoint, "value", v))
         if self._wind_id is not None and all(i != self._wind_id for i, _ in p.disturbances):
             self._wind_id = None  # cleared elsewhere (API, reset)
             self.wind_speed.value = 0.0
         self._update_charts()
+
+    def _sync(self, key: str, value, apply) -> None:
+        if self._synced.get(key, _UNSET) != value:
+            apply(value)
+            self._synced[key] = value
 
     def _update_charts(self) -> None:
         t_now = self.runner.latest.status.t

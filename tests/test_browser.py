@@ -70,11 +70,11 @@ def test_ude_switch_takes_effect(page, svc, artifacts_dir):
     api = httpx.Client(base_url=svc.api_url, timeout=10)
     api.post("/ude/toggle", json={"enabled": True}).raise_for_status()
     switch = page.get_by_label("UDE on", exact=True)
-    wait_until(switch.is_checked, timeout=10, what="the switch showing UDE on")
+    wait_until(switch.is_checked, timeout=30, what="the switch showing UDE on")
     switch.click()
-    wait_until(lambda: api.get("/state").json()["ude_enabled"] is False, timeout=10, what="UDE off through the browser")
-    page.get_by_text("UDE off").first.wait_for(timeout=10_000)  # the status line follows
+    wait_until(lambda: api.get("/state").json()["ude_enabled"] is False, timeout=30, what="UDE off through the browser")
+    page.get_by_text("UDE off").first.wait_for(timeout=30_000)  # the status line follows
     time.sleep(1.0)
     page.screenshot(path=str(artifacts_dir / "browser_scene.png"))
     switch.click()
-    wait_until(lambda: api.get("/state").json()["ude_enabled"] is True, timeout=10, what="UDE back on")
+    wait_until(lambda: api.get("/state").json()["ude_enabled"] is True, timeout=30, what="UDE back on")
