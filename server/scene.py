@@ -1,5 +1,6 @@
-"""The viser scene and GUI panel: draws the latest published snapshot at >= 30 Hz and turns
-GUI controls into runner commands. Shared by every connected browser."""
+"""The viser scene and GUI panel: draws the latest published snapshot at 40 Hz (30 Hz is the
+floor asked for; the margin absorbs slow frames) and turns GUI controls into runner commands.
+Shared by every connected browser."""
 
 from __future__ import annotations
 
@@ -65,7 +66,7 @@ def reference_segments(trajectory: str, n: int = 400) -> np.ndarray:
 class Scene:
     """Scene nodes + GUI over ``runner``; ``start()`` launches the drawing thread."""
 
-    def __init__(self, server: viser.ViserServer, runner: Runner, *, models_dir: Path, rate_hz: float = 30.0) -> None:
+    def __init__(self, server: viser.ViserServer, runner: Runner, *, models_dir: Path, rate_hz: float = 40.0) -> None:
         self.server, self.runner, self.models_dir = server, runner, models_dir
         self.period = 1.0 / rate_hz
         self.frames = 0  # scene updates sent

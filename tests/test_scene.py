@@ -137,11 +137,11 @@ def test_clients_see_drones_and_cables_move(svc):
     assert (len(poses) - 1) / span >= 20, f"{(len(poses) - 1) / span:.1f} drone updates/s on the wire"
 
 
-def test_scene_draws_at_30_hz(svc):
+def test_scene_draws_at_least_30_hz(svc):
     f0, t0 = svc.scene.frames, time.perf_counter()
     time.sleep(2.0)
     rate = (svc.scene.frames - f0) / (time.perf_counter() - t0)
-    assert rate >= 28.0, f"scene at {rate:.1f} Hz"
+    assert rate >= 30.0, f"scene at {rate:.1f} Hz"
 
 
 def _gui(msgs, kind: str, label: str) -> dict:
