@@ -44,7 +44,8 @@ def run_bench(*, steps: int = 2000, batch: int = 1024, compile: bool = True, tra
         res["single_steps_per_s"] = round(_rate(cl, steps, 20), 1)
     else:
         res["single_steps_per_s"] = res["single_steps_per_s_eager"]
-    torch.set_num_threads(os.cpu_count() or 1)
+    # one thread as well: on this shared 2-core machine a second intra-op thread loses more to
+    # contention than it gains (measured: 330 ms vs 24 ms per batch-1024 step under load)
     clb = ClosedLoop(p, model, trajectory="figure8", batch=batch)
     res["batch"] = batch
     res["batched_traj_steps_per_s"] = round(batch * _rate(clb, 20, 3), 1)

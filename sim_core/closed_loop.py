@@ -91,6 +91,7 @@ class ClosedLoop:
         self.ude_enabled = params.ude.enabled
         self.disturbances = DisturbanceSet(params.disturbance, params.physical, params.drag, seed=seed)
         self.last_record: StepRecord | None = None
+        self._gate_cache: dict[tuple, torch.Tensor] = {}
         self.reset(trajectory=trajectory, seed=seed, x0=x0)
 
     # ----- control of the run (the server calls these between steps) -----
@@ -140,10 +141,10 @@ class ClosedLoop:
     # ----- one step -----
 
     def _gates(self, i: int) -> torch.Tensor:
-        u = self.params.ude
-        return torch.tensor(
-            [float(self.ude_enabled), float(i >= u.start_step), float(i >= 1), float(i >= 2)], dtype=torch.float64
-        )
+        key = (self.ude_enabled, i >= self.params.ude.start_step, i >= 1, i >= 2)
+        if key not in self._gate_cache:  # at most 16 small tensors, made once
+            self._gate_cache[key] = torch.tensor([float(k) for k in key], dtype=torch.float64)
+        return self._gate_cache[key]
 
     def step(self) -> StepRecord:
         """Advance every live scenario by dt; dead ones stay frozen at their last good state."""

@@ -15,6 +15,17 @@ class DomainError(RuntimeError):
     """The state has left the set where the model is defined (|r_j| >= l, or not finite)."""
 
 
+def solve3(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Solve A y = b for 3x3 systems by Cramer's rule: A (..., 3, 3), b (..., 3) -> (..., 3).
+
+    Pointwise arithmetic only, so a compiled step fuses it instead of calling LAPACK.
+    """
+    a0, a1, a2 = A[..., 0, :], A[..., 1, :], A[..., 2, :]
+    c12, c20, c01 = torch.linalg.cross(a1, a2), torch.linalg.cross(a2, a0), torch.linalg.cross(a0, a1)
+    det = (a0 * c12).sum(-1, keepdim=True)
+    return (b[..., 0:1] * c12 + b[..., 1:2] * c20 + b[..., 2:3] * c01) / det
+
+
 def cable_height(r: torch.Tensor, l: float) -> torch.Tensor:
     """r: (B, 3, 2) -> z_j = sqrt(l^2 - |r_j|^2): (B, 3). NaN outside the domain."""
     return torch.sqrt(l * l - (r * r).sum(-1))
@@ -120,7 +131,7 @@ def xdot(x: torch.Tensor, zeta: torch.Tensor, delta: torch.Tensor, p: PhysicalPa
     F_p[:, 2] -= p.m_p * p.g
     A = (lvec @ n.transpose(-1, -2)) / p.m_p + (p.l / p.m_q) * torch.eye(3, dtype=x.dtype, device=x.device)
     b = ldot2 + (lvec * F).sum(-1) / p.m_q - (lvec @ F_p.unsqueeze(-1)).squeeze(-1) / p.m_p
-    T = torch.linalg.solve(A, b.unsqueeze(-1))  # (B, 3, 1)
+    T = solve3(A, b).unsqueeze(-1)  # (B, 3, 1)
     a_p = (F_p + (T * n).sum(-2)) / p.m_p
     ldd = (F - T * n) / p.m_q - a_p.unsqueeze(-2)  # = B_j vdot_j + Bdot_j v_j; Bdot's top rows are 0
     return torch.cat([x[:, 9:], a_p, ldd[..., :2].flatten(1)], -1)

@@ -69,7 +69,7 @@ def compensation(s: UDEState, lvec: torch.Tensor, p: PhysicalParams, u: UDEParam
     in place of n_j in the product (allocation 'l'), a factor l too large.
     """
     n = lvec / p.l
-    c = torch.linalg.solve(n.transpose(-1, -2), s.delta_T_hat.unsqueeze(-1)).squeeze(-1)  # (B, 3)
+    c = dynamics.solve3(n.transpose(-1, -2), s.delta_T_hat)  # (B, 3)
     axis = n if u.allocation == "n" else lvec
     return (-c.unsqueeze(-1) * axis - perp_estimates(s, lvec, p.l)).flatten(1)
 
