@@ -9,14 +9,17 @@ import httpx
 import msgspec
 import numpy as np
 import pytest
+import torch
 import viser
 import websockets
 import zstandard
 
+from sim_core.ccm.checkpoint import load_checkpoint, save_checkpoint
 from sim_core.params import preset
 
 from server.app import Service
-from server.scene import load_obj, ASSETS
+from server.checkpoints import FALLBACK_NAME
+from server.scene import ASSETS, load_obj
 from server.testing import models_copy, wait_until
 
 CABLE_LENGTH = preset("paper").physical.l
@@ -24,7 +27,10 @@ CABLE_LENGTH = preset("paper").physical.l
 
 @pytest.fixture(scope="module")
 def svc(tmp_path_factory):
-    with Service(api_port=0, viser_port=0, models_dir=models_copy(tmp_path_factory.mktemp("models"))) as s:
+    models = models_copy(tmp_path_factory.mktemp("models"))
+    model, _ = load_checkpoint(models / FALLBACK_NAME)
+    save_checkpoint(models / "authors_f32.pt", model, dtype=torch.float32)  # a second entry for the dropdown
+    with Service(api_port=0, viser_port=0, models_dir=models) as s:
         yield s
 
 
@@ -178,3 +184,53 @@ def test_status_line_reports_the_loop(svc):
     text = contents[-1]
     for words in ("t = ", "RTF", "missed deadlines", "acc2026_authors.pt", "UDE"):
         assert words in text, text
+
+
+def test_gui_controls_drive_the_sim(svc):
+    api = httpx.Client(base_url=svc.api_url, timeout=10)
+    api.post("/reset", json={"trajectory": "figure8"}).raise_for_status()
+    msgs = listen(svc, 1.0)[0]
+    uuid = {
+        label: _gui(msgs, kind, label)["uuid"]
+        for kind, label in [
+            ("GuiSliderMessage", "Wind towards [deg]"),
+            ("GuiSliderMessage", "Wind [m/s]"),
+            ("GuiButtonMessage", "Gust"),
+            ("GuiButtonMessage", "Clear disturbances"),
+            ("GuiButtonMessage", "Pause"),
+            ("GuiDropdownMessage", "Trajectory"),
+            ("GuiSliderMessage", "Speed"),
+            ("GuiDropdownMessage", "Checkpoint"),
+        ]
+    }
+
+    def act(label: str, value) -> None:
+        listen(svc, 0.3, send=[{"type": "GuiUpdateMessage", "uuid": uuid[label], "updates": {"value": value}}])
+
+    def added(kind: str) -> list[dict]:
+        return [d for d in api.get("/disturbance").json()["active"] if d["source"] == "request" and d["kind"] == kind]
+
+    act("Wind towards [deg]", 90)
+    act("Wind [m/s]", 5.0)
+    wind = wait_until(lambda: added("wind"), timeout=5, what="steady wind from the panel")
+    np.testing.assert_allclose(wind[0]["params"]["wind_velocity"], [0.0, 5.0, 0.0], atol=1e-9)
+    act("Gust", True)
+    gusts = wait_until(lambda: [d for d in added("wind") if d["params"]["duration_s"]], timeout=5, what="a gust")
+    assert gusts[0]["params"]["duration_s"] == 2.0
+    act("Clear disturbances", True)
+    wait_until(lambda: not added("wind"), timeout=5, what="cleared disturbances")
+    act("Pause", True)
+    wait_until(lambda: api.get("/state").json()["state"] == "paused", timeout=5, what="paused from the panel")
+    act("Pause", True)  # the same button resumes
+    wait_until(lambda: api.get("/state").json()["state"] == "running", timeout=5, what="resumed from the panel")
+    act("Speed", 2.0)
+    wait_until(lambda: api.get("/state").json()["speed"] == 2.0, timeout=5, what="speed from the panel")
+    act("Trajectory", "hover")
+    s = wait_until(lambda: (s := api.get("/state").json())["trajectory"] == "hover" and s, timeout=5, what="hover")
+    assert s["t"] < 2.0  # a new trajectory is a new run
+    act("Checkpoint", "authors_f32.pt")
+    wait_until(lambda: api.get("/state").json()["checkpoint"]["name"] == "authors_f32.pt", timeout=10, what="swap")
+    act("Checkpoint", FALLBACK_NAME)
+    wait_until(lambda: api.get("/state").json()["checkpoint"]["name"] == FALLBACK_NAME, timeout=10, what="swap back")
+    api.post("/speed", json={"speed": 1.0})
+    api.post("/reset", json={"trajectory": "figure8"})
