@@ -244,7 +244,8 @@ def state_response(p: Published) -> StateResponse:
 def active_disturbances(p: Published) -> list[ActiveDisturbance]:
     """The preset's constant and base noise, then what requests added."""
     t, dist = p.status.t, p.base_disturbance
-    out = [ActiveDisturbance(id=None, source="preset", kind="constant", params={"delta": list(dist.constant)}, scale_now=1.0)]
+    constant = {"delta": list(dist.constant)}
+    out = [ActiveDisturbance(id=None, source="preset", kind="constant", params=constant, scale_now=1.0)]
     if dist.noise.kind != "none":
         on = dist.noise.off_at is None or t < dist.noise.off_at
         out.append(

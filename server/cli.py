@@ -24,7 +24,9 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--api-port", type=_port, default=8000, help="REST API port (0: any free one)")
     p.add_argument("--viser-port", type=_port, default=8080, help="viser scene port (0: any free one)")
-    p.add_argument("--checkpoint", default=None, help="file name in models/ (default ccm_default.pt, else acc2026_authors.pt)")
+    p.add_argument(
+        "--checkpoint", default=None, help="file name in models/ (default ccm_default.pt, else acc2026_authors.pt)"
+    )
     p.add_argument("--trajectory", default="figure8", choices=TRAJECTORIES)
     p.add_argument("--preset", default="paper", choices=PRESET_NAMES)
     p.set_defaults(func=_serve)

@@ -68,12 +68,17 @@ async def _bench(url: str, *, clients: int, duration: float, interval: float, to
         s0, w0 = (await c.get("/state")).json(), time.perf_counter()
         end = time.monotonic() + duration
         await asyncio.gather(
-            *(_client(url, end=end, interval=interval, toggle_every=toggle_every, lat=lat, errors=errors) for _ in range(clients))
+            *(
+                _client(url, end=end, interval=interval, toggle_every=toggle_every, lat=lat, errors=errors)
+                for _ in range(clients)
+            )
         )
         s1, w1 = (await c.get("/state")).json(), time.perf_counter()
     steps = s1["steps"] - s0["steps"]
     every = np.asarray([x for v in lat.values() for x in v]) * 1e3
-    pct = lambda a, q: float(np.percentile(a, q)) if len(a) else float("nan")  # noqa: E731
+    def pct(a: np.ndarray, q: float) -> float | None:  # None, not NaN: the summary is JSON
+        return round(float(np.percentile(a, q)), 2) if len(a) else None
+
     return {
         "clients": clients,
         "duration_s": round(w1 - w0, 2),
@@ -89,10 +94,10 @@ async def _bench(url: str, *, clients: int, duration: float, interval: float, to
         "lag_resets": s1["lag_resets"] - s0["lag_resets"],
         "step_ms": round(s1["step_ms"], 2),
         "latency_ms": {
-            "p50": round(pct(every, 50), 2),
-            "p99": round(pct(every, 99), 2),
-            "max": round(float(every.max()) if len(every) else float("nan"), 2),
-            **{f"{k}_p99": round(pct(np.asarray(v) * 1e3, 99), 2) for k, v in lat.items()},
+            "p50": pct(every, 50),
+            "p99": pct(every, 99),
+            "max": pct(every, 100),
+            **{f"{k}_p99": pct(np.asarray(v) * 1e3, 99) for k, v in lat.items()},
         },
     }
 
@@ -115,17 +120,25 @@ def main(argv: list[str] | None = None) -> int:
         threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
     try:
         res = asyncio.run(
-            _bench(url, clients=args.clients, duration=args.duration, interval=args.interval, toggle_every=args.toggle_every)
+            _bench(
+                url, clients=args.clients, duration=args.duration, interval=args.interval, toggle_every=args.toggle_every
+            )
         )
     finally:
         if proc is not None:
             proc.send_signal(signal.SIGINT)
             proc.wait(30)
     lat = res["latency_ms"]
-    print(f"{res['clients']} clients for {res['duration_s']} s: {res['requests']} requests ({res['requests_per_s']}/s), {res['errors']} errors")
-    print(f"real-time factor {res['rtf']}, missed deadlines {res['missed_deadlines']} of {res['steps']} steps ({100 * res['missed_fraction']:.2f} %), lag resets {res['lag_resets']}")
+    print(
+        f"{res['clients']} clients for {res['duration_s']} s: {res['requests']} requests"
+        f" ({res['requests_per_s']}/s), {res['errors']} errors"
+    )
+    print(
+        f"real-time factor {res['rtf']}, missed deadlines {res['missed_deadlines']} of {res['steps']} steps"
+        f" ({100 * res['missed_fraction']:.2f} %), lag resets {res['lag_resets']}"
+    )
     print(f"latency p50 {lat['p50']} ms, p99 {lat['p99']} ms, max {lat['max']} ms")
-    ok = res["missed_fraction"] <= 0.01 and lat["p99"] < 50 and res["errors"] == 0
+    ok = res["missed_fraction"] <= 0.01 and (lat["p99"] or 0) < 50 and res["errors"] == 0
     print(f"targets (missed <= 1 %, p99 < 50 ms, no errors): {'met' if ok else 'NOT met'}")
     print(json.dumps(res))
     return 0

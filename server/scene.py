@@ -140,7 +140,7 @@ class Scene:
         if p.status.trajectory != self._trajectory:
             self._trajectory = p.status.trajectory
             self.ref_path.points = reference_segments(self._trajectory)
-        self._extend_trail(p, payload)
+        trail_grew = self._extend_trail(p, payload)
         with self.server.atomic():  # a browser never sees drones moved but cables not
             self.payload.position = payload
             self.ref_point.position = np.asarray(s["payload_ref"])
@@ -151,7 +151,7 @@ class Scene:
                 self.cables.points = np.stack([np.repeat(payload[None], 3, 0), drones], 1)
                 if "delta" in s:
                     self._draw_forces(s, payload, drones)
-            if len(self._trail) > 1:
+            if trail_grew and len(self._trail) > 1:
                 pts = np.asarray(self._trail)
                 self.trail.points = np.stack([pts[:-1], pts[1:]], 1)
             if self.domain_label.visible == s["alive"]:  # only on change: it rarely does
@@ -167,13 +167,16 @@ class Scene:
         self.dist_arrows.points = np.stack([bodies, bodies + FORCE_SCALE * delta], 1)
         self.ude_arrows.points = np.stack([bodies, bodies + FORCE_SCALE * est], 1)
 
-    def _extend_trail(self, p: Published, payload: np.ndarray) -> None:
+    def _extend_trail(self, p: Published, payload: np.ndarray) -> bool:
+        """Add a trail point every TRAIL_EVERY_S of sim time; True when one was added."""
         if p.run_id != self._trail_run:
             self._trail, self._trail_run, self._trail_t = [], p.run_id, -math.inf
-        if p.status.t - self._trail_t >= TRAIL_EVERY_S:
-            self._trail.append(payload)
-            self._trail_t = p.status.t
-            del self._trail[:-TRAIL_POINTS]
+        if p.status.t - self._trail_t < TRAIL_EVERY_S:
+            return False
+        self._trail.append(payload)
+        self._trail_t = p.status.t
+        del self._trail[:-TRAIL_POINTS]
+        return True
 
     # ----- GUI panel -----
 
@@ -182,17 +185,22 @@ class Scene:
         gui.configure_theme(control_width="medium", show_share_button=False)
         self.status_md = gui.add_markdown("starting...")
         with gui.add_folder("Run"):
-            self.trajectory = gui.add_dropdown("Trajectory", TRAJECTORIES, initial_value=self.runner.latest.status.trajectory, hint="changing it resets the run")
+            st = self.runner.latest.status
+            self.trajectory = gui.add_dropdown(
+                "Trajectory", TRAJECTORIES, initial_value=st.trajectory, hint="changing it resets the run"
+            )
             self.reset_btn = gui.add_button("Reset", hint="start over at t = 0; clears added disturbances")
             self.pause_btn = gui.add_button("Pause")
-            self.speed = gui.add_slider("Speed", min=0.1, max=4.0, step=0.1, initial_value=self.runner.latest.status.speed)
+            self.speed = gui.add_slider("Speed", min=0.1, max=4.0, step=0.1, initial_value=st.speed)
         with gui.add_folder("Controller"):
-            self.ude = gui.add_checkbox("UDE on", self.runner.latest.status.ude_enabled, hint="disturbance estimator compensation")
+            self.ude = gui.add_checkbox("UDE on", st.ude_enabled, hint="disturbance estimator compensation")
             names = self._checkpoint_names()
-            active = self.runner.latest.status.checkpoint.name
+            active = st.checkpoint.name
             self.checkpoint = gui.add_dropdown("Checkpoint", names, initial_value=active if active in names else names[0])
         with gui.add_folder("Disturbances"):
-            self.wind_dir = gui.add_slider("Wind towards [deg]", min=0, max=359, step=1, initial_value=0, hint="0 = +x, 90 = +y")
+            self.wind_dir = gui.add_slider(
+                "Wind towards [deg]", min=0, max=359, step=1, initial_value=0, hint="0 = +x, 90 = +y"
+            )
             self.wind_speed = gui.add_slider("Wind [m/s]", min=0.0, max=15.0, step=0.5, initial_value=0.0)
             self.gust_btn = gui.add_button("Gust", hint=f"{GUST_MS:g} m/s for {GUST_S[0]:g} s in the wind direction")
             self.clear_btn = gui.add_button("Clear disturbances")
@@ -326,7 +334,8 @@ def status_markdown(p: Published) -> str:
     lines = [
         f"**t = {st.t:.2f} s** · {st.state} · RTF {st.rtf:.2f}× (speed {st.speed:g}×)",
         f"missed deadlines {st.missed_deadlines} / {st.steps} steps · step {st.step_ms:.1f} ms",
-        f"checkpoint `{st.checkpoint.name}` · UDE **{'on' if st.ude_enabled else 'off'}** · {st.preset} · {st.trajectory}",
+        f"checkpoint `{st.checkpoint.name}` · UDE **{'on' if st.ude_enabled else 'off'}**"
+        f" · {st.preset} · {st.trajectory}",
     ]
     lines += [f"⚠ {w}" for w in st.warnings]
     return "  \n".join(lines)
