@@ -2,9 +2,10 @@
 
     python -m server.loadbench --clients 50 --duration 60
 
-Starts its own ``serve`` process on free ports (or targets --url), then prints the loop's
-real-time factor and missed deadlines over the run and the request latencies; the last line is
-JSON. Targets: missed deadlines <= 1 % of steps, p99 latency < 50 ms.
+Starts its own ``serve`` process on free ports (or targets --url) and runs the clients at a
+lower priority than the server (--nice), then prints the loop's real-time factor and missed
+deadlines over the run and the request latencies; the last line is JSON. Targets: missed
+deadlines <= 1 % of steps, p99 latency < 50 ms.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import random
 import signal
 import sys
@@ -109,6 +111,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--interval", type=float, default=0.5, help="seconds between one client's polls")
     ap.add_argument("--toggle-every", type=float, default=10.0, help="seconds between one client's UDE toggles")
     ap.add_argument("--url", default=None, help="API of a running service (default: start one)")
+    ap.add_argument(
+        "--nice", type=int, default=10, help="niceness of the load generator itself (the served process keeps its own)"
+    )
     args = ap.parse_args(argv)
     if not (1 <= args.clients <= 1000 and 0 < args.duration <= 3600 and args.interval > 0 and args.toggle_every > 0):
         ap.error("clients 1..1000, duration (0, 3600], interval and toggle-every > 0")
@@ -118,6 +123,9 @@ def main(argv: list[str] | None = None) -> int:
         proc, _, url, _ = spawn_serve()
         # keep draining its output so a chatty server never blocks on a full pipe
         threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
+    # Real clients run elsewhere; on a small machine the generator yields the CPU to the server
+    # it measures (its own latencies then include its own waits: pessimistic, not flattering).
+    os.nice(args.nice)
     try:
         res = asyncio.run(
             _bench(
