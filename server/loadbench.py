@@ -111,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--interval", type=float, default=0.5, help="seconds between one client's polls")
     ap.add_argument("--toggle-every", type=float, default=10.0, help="seconds between one client's UDE toggles")
     ap.add_argument("--url", default=None, help="API of a running service (default: start one)")
+    ap.add_argument("--checkpoint", default=None, help="checkpoint the started service flies (default: serve's)")
     ap.add_argument(
         "--nice", type=int, default=10, help="niceness of the load generator itself (the served process keeps its own)"
     )
@@ -120,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     proc = None
     url = args.url
     if url is None:
-        proc, _, url, _ = spawn_serve()
+        proc, _, url, _ = spawn_serve(*(["--checkpoint", args.checkpoint] if args.checkpoint else []))
         # keep draining its output so a chatty server never blocks on a full pipe
         threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
     # Real clients run elsewhere; on a small machine the generator yields the CPU to the server
@@ -137,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
             proc.send_signal(signal.SIGINT)
             proc.wait(30)
     lat = res["latency_ms"]
+    if res["sim_state"] != "running":
+        print(f"warning: the run ended {res['sim_state']}: its real-time factor covers a stopped sim")
     print(
         f"{res['clients']} clients for {res['duration_s']} s: {res['requests']} requests"
         f" ({res['requests_per_s']}/s), {res['errors']} errors"
