@@ -55,11 +55,23 @@ def hover_feedforward(p: PhysicalParams) -> torch.Tensor:
     return feedforward("hover", torch.zeros(1, dtype=torch.float64), p)[0]
 
 
-def sample_training(n: int, gen: torch.Generator, p: PhysicalParams) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """x, x* (n, 18), k* (n, 9) from the authors' training distribution."""
+def sample_training(
+    n: int, gen: torch.Generator, p: PhysicalParams, *, small_error_fraction: float = 0.0
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """x, x* (n, 18), k* (n, 9) from the authors' training distribution.
+
+    small_error_fraction: share of the samples whose error is scaled by s ~ U(0, 1). In the
+    authors' distribution (0, the default) all 18 error components are small together almost
+    never, so nothing there asks for contraction on and near the reference itself.
+    """
     x_ref = _uniform(n, STATE_HALF, gen, N_STATE)
-    x = torch.maximum(torch.minimum(x_ref + _uniform(n, ERROR_HALF, gen, N_STATE), STATE_HALF), -STATE_HALF)
+    e = _uniform(n, ERROR_HALF, gen, N_STATE)
     u_ref = hover_feedforward(p) + _uniform(n, UREF_HALF, gen, 9)
+    if small_error_fraction > 0:
+        scaled = torch.rand(n, generator=gen, dtype=torch.float64) < small_error_fraction
+        s = torch.rand(n, generator=gen, dtype=torch.float64)
+        e = e * torch.where(scaled, s, torch.ones_like(s)).unsqueeze(-1)
+    x = torch.maximum(torch.minimum(x_ref + e, STATE_HALF), -STATE_HALF)
     return x, x_ref, u_ref
 
 

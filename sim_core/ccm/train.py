@@ -53,6 +53,9 @@ class TrainConfig(BaseModel):
     lr_final: float = Field(5e-5, ge=0, le=1.0, description="learning rate at the last step (cosine decay)")
     warmup_steps: int = Field(100, ge=0, le=1_000_000, description="linear warm-up steps")
     grad_clip: float = Field(10.0, gt=0, le=1e6, description="max gradient norm")
+    small_error_fraction: float = Field(
+        0.5, ge=0, le=1, description="share of samples with the error box scaled by U(0, 1) (0: the authors' distribution)"
+    )
     lam: float = Field(0.5, ge=0, le=10, description="contraction rate lambda")
     margin: float = Field(0.1, ge=0, le=10, description="hinge margin on the normalised eigenvalues [1/s]")
     w_lb: float = Field(0.1, gt=0, le=10)
@@ -151,7 +154,7 @@ def _validate(model: CCMModel, val: Samples, cfg: TrainConfig) -> dict[str, floa
 
 def _build(n: int, stream: str, cfg: TrainConfig, p: PhysicalParams, dtype: torch.dtype) -> Samples:
     # Model terms are computed in float64 and cast chunk by chunk, bounding the peak memory.
-    x, x_ref, u_ref = sample_training(n, generator(stream, cfg.seed), p)
+    x, x_ref, u_ref = sample_training(n, generator(stream, cfg.seed), p, small_error_fraction=cfg.small_error_fraction)
     parts = [Samples.build(*(v[i : i + DATA_CHUNK] for v in (x, x_ref, u_ref)), p).to(dtype) for i in range(0, n, DATA_CHUNK)]
     return Samples.cat(parts)
 
@@ -269,7 +272,10 @@ def train(
         "data": {
             "n_train": cfg.n_train,
             "n_val": cfg.n_val,
-            "distribution": "authors' training distribution (SPEC), streams train/validate",
+            "distribution": (
+                "authors' training distribution (SPEC), a share small_error_fraction of it with the"
+                " error scaled by U(0, 1); streams train/validate"
+            ),
             "data_build_s": data_s,
         },
         "selected_epoch": best["epoch"],
