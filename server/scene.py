@@ -22,7 +22,7 @@ from server import checkpoints as ckpt
 from server.runner import Conflict, LoopNotRunning, Published, Runner
 
 ASSETS = Path(__file__).resolve().parents[1] / "web_assets"
-FORCE_SCALE = 0.25  # m of arrow per N
+FORCE_SCALE = 0.5  # m of arrow per N: the preset's 0.3-0.6 N read at a glance
 TRAIL_POINTS = 300
 TRAIL_EVERY_S = 0.1  # sim time between trail points
 CHART_WINDOW_S = 30.0
@@ -112,8 +112,8 @@ class Scene:
     def _build_scene(self) -> None:
         sc = self.server.scene
         sc.set_up_direction("+z")
-        self.server.initial_camera.position = (-2.2, -4.6, 2.4)
-        self.server.initial_camera.look_at = (0.0, 0.0, 0.3)
+        self.server.initial_camera.position = (-1.8, -5.8, 3.1)
+        self.server.initial_camera.look_at = (0.8, -0.4, 0.2)  # right of the path: the panel covers the right
         sc.add_grid("/ground", width=10.0, height=8.0, cell_size=0.5, position=(0.0, 0.0, -0.6))
         self.ref_path = sc.add_line_segments("/reference/path", np.zeros((1, 2, 3)), (150, 150, 150), thickness=0.012)
         self.ref_point = sc.add_icosphere("/reference/point", radius=0.05, color=(40, 200, 80), opacity=0.6)
@@ -129,7 +129,7 @@ class Scene:
             v, f = parts["rotors"]
             sc.add_mesh_simple(f"/drones/d{j + 1}/rotors", v, f, color=color, opacity=0.8, side="double")
             self.drones.append(frame)
-        arrow = {"shaft_radius": 0.008, "head_radius": 0.022, "head_length": 0.05}
+        arrow = {"shaft_radius": 0.012, "head_radius": 0.03, "head_length": 0.06}
         self.dist_arrows = sc.add_arrows("/forces/disturbance", np.zeros((4, 2, 3)), (220, 30, 30), **arrow)
         self.ude_arrows = sc.add_arrows("/forces/ude_estimate", np.zeros((4, 2, 3)), (30, 90, 230), **arrow)
         self.domain_label = sc.add_label("/status_label", "", position=(0.0, 0.0, 1.4), visible=False)

@@ -43,7 +43,7 @@ def page(svc):
 
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        page = browser.new_page(viewport={"width": 1200, "height": 800})
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
         page.goto(svc.viser_url)
         page.wait_for_selector("canvas", timeout=60_000)
         page.get_by_text("UDE on", exact=True).wait_for(timeout=60_000)
@@ -53,7 +53,7 @@ def page(svc):
 
 def _canvas(page) -> np.ndarray:
     """The 3D view left of the GUI panel (an element screenshot of a live canvas is very slow)."""
-    png = page.screenshot(clip={"x": 0, "y": 0, "width": 850, "height": 800})
+    png = page.screenshot(clip={"x": 0, "y": 0, "width": 1000, "height": 900})
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
 
 
@@ -74,6 +74,7 @@ def test_ude_switch_takes_effect(page, svc, artifacts_dir):
     switch.click()
     wait_until(lambda: api.get("/state").json()["ude_enabled"] is False, timeout=30, what="UDE off through the browser")
     page.get_by_text("UDE off").first.wait_for(timeout=30_000)  # the status line follows
+    page.mouse.move(300, 800)  # no tooltip over the panel in the picture
     time.sleep(1.0)
     page.screenshot(path=str(artifacts_dir / "browser_scene.png"))
     switch.click()
