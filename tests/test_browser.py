@@ -71,11 +71,11 @@ def test_ude_switch_takes_effect(page, svc, artifacts_dir):
     api.post("/ude/toggle", json={"enabled": True}).raise_for_status()
     switch = page.get_by_label("UDE on", exact=True)
     wait_until(switch.is_checked, timeout=30, what="the switch showing UDE on")
-    switch.click()
+    switch.uncheck()  # a click that Playwright checks took effect in the page
     wait_until(lambda: api.get("/state").json()["ude_enabled"] is False, timeout=30, what="UDE off through the browser")
     page.get_by_text("UDE off").first.wait_for(timeout=30_000)  # the status line follows
     page.mouse.move(300, 800)  # no tooltip over the panel in the picture
     time.sleep(1.0)
     page.screenshot(path=str(artifacts_dir / "browser_scene.png"))
-    switch.click()
+    switch.check()
     wait_until(lambda: api.get("/state").json()["ude_enabled"] is True, timeout=30, what="UDE back on")
