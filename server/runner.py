@@ -30,12 +30,6 @@ TRACE_CAPACITY = 60_000  # 10 min at 100 Hz
 SPEED_RANGE = (0.1, 10.0)
 RTF_WINDOW_S = 2.0
 COMMAND_TIMEOUT_S = 5.0
-# ReferenceStream integrates the reference ahead 2048 steps at a time: ~1.5 s of compute, a
-# stall of the real-time loop every 20 s of sim time. One step at a time costs the same in
-# total (~1 ms a step) without the stall.
-REFERENCE_CHUNK = 1
-
-
 class LoopNotRunning(RuntimeError):
     """The sim thread is not there to apply a command."""
 
@@ -133,7 +127,6 @@ class Runner:
         warnings: tuple[str, ...] = (),
     ) -> None:
         self._loop = loop
-        loop.reference.chunk = REFERENCE_CHUNK
         self._checkpoint = checkpoint
         self._trace_capacity = trace_capacity
         self._traces = Traces(trace_capacity, loop.batch)
@@ -241,7 +234,6 @@ class Runner:
 
         def do() -> None:
             self._loop.reset(trajectory=trajectory, seed=seed, x0=x)  # ValueError: nothing changed
-            self._loop.reference.chunk = REFERENCE_CHUNK
             self._loop.disturbances.clear()
             with self._trace_lock:
                 self._traces = traces

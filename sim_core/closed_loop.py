@@ -81,6 +81,7 @@ class ClosedLoop:
         compile: bool = False,
     ) -> None:
         self.params = params
+        self.compiled = compile
         self.stepper = Stepper(params)
         self._core = torch.compile(self.stepper, dynamic=False) if compile else self.stepper
         self.set_model(model)
@@ -103,7 +104,7 @@ class ClosedLoop:
         """
         trajectory = trajectory or self.trajectory
         p = self.params
-        reference = ReferenceStream(trajectory, p.physical, p.dt, mode=self.reference_mode)
+        reference = ReferenceStream(trajectory, p.physical, p.dt, mode=self.reference_mode, compile=self.compiled)
         if x0 is None:
             x = reference.at(0)[0].expand(self.batch, N_STATE).clone()
         else:

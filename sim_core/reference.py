@@ -93,61 +93,69 @@ def flat_reference(name: str, t: torch.Tensor, p: PhysicalParams) -> tuple[torch
 
 
 class ReferenceStream:
-    """x*_i and k*_i on the dt grid, produced ahead in chunks so the loop only indexes.
+    """x*_i and k*_i on the dt grid, produced as the loop asks for them.
 
-    Shapes: ``at(i)`` -> (x* (18,), k* (9,)).
+    The feed-forward k* (at every RK4 stage time) is computed ahead, vectorised, in blocks of
+    ``block`` steps, which is cheap; x* is integrated one RK4 step per new index, so no call
+    stalls the real-time loop. ``compile=True`` compiles that one step. ``at(i)`` returns
+    (x* (18,), k* (9,)); steps before the last ``forget_before`` are dropped.
     """
 
     def __init__(
-        self, name: str, p: PhysicalParams, dt: float, *, mode: ReferenceMode = "rk4", chunk: int = 2048
+        self, name: str, p: PhysicalParams, dt: float, *, mode: ReferenceMode = "rk4", block: int = 1024,
+        compile: bool = False,
     ) -> None:
         if name not in TRAJECTORIES:
             raise ValueError(f"unknown trajectory {name!r}; choose one of {', '.join(TRAJECTORIES)}")
         if mode not in ("rk4", "flat"):
             raise ValueError(f"unknown reference mode {mode!r}; choose rk4 or flat")
-        self.name, self.p, self.dt, self.mode, self.chunk = name, p, dt, mode, chunk
+        self.name, self.p, self.dt, self.mode, self.block = name, p, dt, mode, block
         self._start = 0  # step index of self._x[0]
-        self._x = initial_reference(name, p).unsqueeze(0)
-        self._k = self._ff(torch.zeros(1, dtype=torch.float64))
+        self._xs = [initial_reference(name, p)]  # x*_i for i = start, start + 1, ...
+        self._k_start = 0  # step index of self._k[0]
+        self._k = torch.empty(0, 3, 9, dtype=torch.float64)  # k* at t_i, t_i + dt/2, t_i + dt
+        self._zero_d = torch.zeros(1, 12, dtype=torch.float64)
+        self._rk4 = torch.compile(self._rk4_step, dynamic=False) if compile else self._rk4_step
 
     def _ff(self, t: torch.Tensor) -> torch.Tensor:
         if self.mode == "flat":
             return flat_reference(self.name, t, self.p)[1]
         return feedforward(self.name, t, self.p)
 
-    def _extend(self) -> None:
-        i0 = self._start + self._x.shape[0] - 1
-        idx = torch.arange(i0 + 1, i0 + 1 + self.chunk, dtype=torch.float64)
-        t = idx * self.dt
-        if self.mode == "flat":
-            xs, ks = flat_reference(self.name, t, self.p)
-        else:
-            xs = [self._x[-1:]]
-            zero_d = torch.zeros(1, 12, dtype=torch.float64)
-            for j in range(self.chunk):
-                ti = (i0 + j) * self.dt
-                k_stage = feedforward(self.name, torch.tensor([ti, ti + self.dt / 2, ti + self.dt]), self.p)
-                xs.append(rk4(xs[-1], self.dt, lambda x, c: dynamics.xdot(x, k_stage[int(2 * c) : int(2 * c) + 1], zero_d, self.p)))
-            xs = torch.cat(xs[1:], 0)
-            ks = feedforward(self.name, t, self.p)
-        self._x = torch.cat([self._x, xs], 0)
-        self._k = torch.cat([self._k, ks], 0)
+    def _stage_ff(self, i: int) -> torch.Tensor:
+        """k* at the three stage times of step i: (3, 9)."""
+        j = i - self._k_start
+        if not 0 <= j < self._k.shape[0]:
+            self._k_start = i
+            t = (torch.arange(i, i + self.block, dtype=torch.float64).unsqueeze(-1) + torch.tensor([0.0, 0.5, 1.0])) * self.dt
+            self._k = self._ff(t.flatten()).view(self.block, 3, 9)
+            j = 0
+        return self._k[j]
+
+    def _rk4_step(self, x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        """One RK4 step of the undisturbed model under k*: x (1, 18), k (3, 9) -> (1, 18)."""
+        return rk4(x, self.dt, lambda y, c: dynamics.xdot(y, k[int(2 * c)].unsqueeze(0), self._zero_d, self.p))
 
     def at(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
         """x*_i (18,), k*_i (9,) at step i (t = i dt)."""
         if i < self._start:
             raise IndexError(f"reference step {i} was already dropped (window starts at {self._start})")
-        while i - self._start >= self._x.shape[0]:
-            self._extend()
-        return self._x[i - self._start], self._k[i - self._start]
+        if self.mode == "flat":
+            x, k = flat_reference(self.name, torch.tensor([i * self.dt], dtype=torch.float64), self.p)
+            return x[0], k[0]
+        while i - self._start >= len(self._xs):
+            n = self._start + len(self._xs) - 1
+            self._xs.append(self._rk4(self._xs[-1].unsqueeze(0), self._stage_ff(n))[0])
+        return self._xs[i - self._start], self._stage_ff(i)[0]
 
     def forget_before(self, i: int) -> None:
         """Drop cached steps before i, keeping memory bounded in an endless run."""
-        drop = min(i - self._start, self._x.shape[0] - 1)
-        if drop > self.chunk:
-            self._x, self._k, self._start = self._x[drop:], self._k[drop:], self._start + drop
+        drop = min(i - self._start, len(self._xs) - 1)
+        if drop > 0:
+            del self._xs[:drop]
+            self._start += drop
 
     def rollout(self, n_steps: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """x* (n_steps, 18), k* (n_steps, 9) for steps 0..n_steps-1."""
-        self.at(n_steps - 1)
-        return self._x[:n_steps].clone(), self._k[:n_steps].clone()
+        """x* (n_steps, 18), k* (n_steps, 9) for steps 0..n_steps-1 (from the window's start)."""
+        pairs = [self.at(i) for i in range(self._start, self._start + n_steps)]
+        return torch.stack([x for x, _ in pairs]), torch.stack([k for _, k in pairs])
