@@ -47,7 +47,7 @@ def run_bench(*, steps: int = 2000, batch: int = 1024, compile: bool = True, tra
     # one thread as well: on this shared 2-core machine a second intra-op thread loses more to
     # contention than it gains (measured: 330 ms vs 24 ms per batch-1024 step under load)
     clb = ClosedLoop(p, model, trajectory="figure8", batch=batch)
-    res["batch"] = batch
+    res["traj_batch"] = batch
     res["batched_traj_steps_per_s"] = round(batch * _rate(clb, 20, 3), 1)
     if train:
         from sim_core.ccm.bench import bench_train
