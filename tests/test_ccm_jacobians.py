@@ -7,7 +7,7 @@ import torch
 
 from sim_core.ccm.data import Samples, generator, sample_envelope, sample_training
 from sim_core.ccm.jacobians import controller_jacobian, dynamics_terms, loop_jacobian
-from sim_core.ccm.losses import batch_loss, conditions, rates, reference_conditions, training_loss
+from sim_core.ccm.losses import batch_loss, conditions, eig_hinge, rates, reference_conditions, training_loss
 from sim_core.ccm.model import ARCHS, build_model
 from sim_core.dynamics import control_affine
 from sim_core.params import PhysicalParams
@@ -109,3 +109,22 @@ def test_active_set_loss_equals_full_batch():
     torch.testing.assert_close(l1, l2, rtol=1e-10, atol=1e-12)
     torch.testing.assert_close(g1, g2, rtol=1e-8, atol=1e-10)
     assert p1["p1"] == p2["p1"] and p1["p2"] == p2["p2"]
+
+
+@pytest.mark.parametrize("prescreen", [False, True])
+def test_eig_hinge_value_and_gradient(prescreen):
+    g = torch.Generator().manual_seed(0)
+    A = torch.randn(40, 7, 7, dtype=torch.float64, generator=g)
+    X = (A + A.transpose(-1, -2)) / 2
+    X[::2] *= 0.01  # rows the Gershgorin prescreen clears without an eigendecomposition
+    shift = -1.5
+    a = X.clone().requires_grad_(True)
+    value, top = eig_hinge(a, shift, prescreen=prescreen)
+    value.backward()
+    b = X.clone().requires_grad_(True)
+    ref = torch.relu(torch.linalg.eigvalsh(b) + shift).sum()
+    ref.backward()
+    assert 0 < ref.item()
+    torch.testing.assert_close(value, ref, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(a.grad, b.grad, rtol=1e-8, atol=1e-10)
+    assert (top >= torch.linalg.eigvalsh(X)[:, -1] - 1e-12).all()  # exact, or an upper bound

@@ -92,3 +92,14 @@ def test_unknown_arch_and_mismatched_weights_are_refused(tmp_path):
     torch.save(obj, buf)
     with pytest.raises(CheckpointError, match="keys differ|shape"):
         load_checkpoint(buf.getvalue())
+
+
+def test_small_error_share_reaches_the_reference():
+    from sim_core.ccm.data import ERROR_HALF
+
+    def share_small(frac: float) -> float:
+        x, x_ref, _ = sample_training(4000, generator("validate", 8), P, small_error_fraction=frac)
+        return (((x - x_ref) / ERROR_HALF).abs().amax(-1) < 0.5).double().mean().item()
+
+    assert share_small(0.0) < 1e-3  # the authors' box: all 18 errors small together almost never
+    assert 0.15 < share_small(0.5) < 0.4

@@ -98,9 +98,10 @@ def _format(report: dict[str, Any]) -> str:
             f"  C2 {r['c2_residual']:.3g} (max {r['c2_max_abs']:.3g})"
         )
         if q:
+            q0 = r["max_eig_quantiles_lam0"]
             lines.append(
                 f"{'':>22}  largest eigenvalue: 5% {q['0.05']:+.3g}  median {q['0.5']:+.3g}"
-                f"  95% {q['0.95']:+.3g}  99% {q['0.99']:+.3g}"
+                f"  95% {q['0.95']:+.3g}  99% {q['0.99']:+.3g}  (median at lam=0 {q0['0.5']:+.3g})"
             )
         else:
             lines.append(f"{'':>22}  non-finite eigenvalues")

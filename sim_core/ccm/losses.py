@@ -75,7 +75,11 @@ def conditions(model: CCMModel, s: Samples, *, with_c2: bool = False) -> Conditi
 
 def normalised(X: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
     """R^-1 X R^-T with W = R R^T: X, W (B, n, n) -> (B, n, n)."""
-    R = torch.linalg.cholesky(W)
+    return _solve_sym(torch.linalg.cholesky(W), X)
+
+
+def _solve_sym(R: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
+    """R^-1 X R^-T for lower-triangular R."""
     Y = torch.linalg.solve_triangular(R, X, upper=False)
     return torch.linalg.solve_triangular(R, Y.transpose(-1, -2), upper=False)
 
@@ -140,6 +144,29 @@ def batch_loss(
     return loss * frac, {**parts, **stats}
 
 
+def eig_hinge(X: torch.Tensor, shift: float, *, prescreen: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """sum_b sum_k relu(eig_k(X_b) + shift) with its exact gradient, and the largest eigenvalues.
+
+    X: (B, n, n) symmetric -> (scalar, (B,)). One eigendecomposition without autograd: the
+    gradient of eig_k is v_k v_k^T, which is what sum_k [eig_k + shift > 0] v_k^T X v_k gives
+    with the eigenvectors held. prescreen: where the Gershgorin bound already clears the hinge,
+    skip the eigendecomposition (the returned value for those rows is that bound).
+    """
+    with torch.no_grad():
+        if prescreen:
+            d = X.diagonal(dim1=-2, dim2=-1)
+            top = (d + X.abs().sum(-1) - d.abs()).amax(-1)
+            rows = (top + shift > 0).nonzero().squeeze(-1)
+        else:
+            rows = torch.arange(X.shape[0], device=X.device)
+        lam, V = torch.linalg.eigh(X[rows])
+        top = lam[:, -1] if not prescreen else top.index_put((rows,), lam[:, -1])
+        mask = lam + shift > 0
+    Xr = X[rows]
+    quad = torch.einsum("bik,bij,bjk->bk", V, Xr, V)
+    return ((quad + shift) * mask).sum(), top
+
+
 def training_loss(
     c: Conditions, *, lam: float, w_ub: float, margin: float, c2_weight: float = 1.0
 ) -> tuple[torch.Tensor, dict[str, float]]:
@@ -147,10 +174,13 @@ def training_loss(
 
     Returns the scalar loss and its parts (detached floats, with the batch's p1 and p2 at lam).
     """
-    mu, nu = rates(c)
-    contraction = torch.relu(mu + 2 * lam + margin).sum(-1).mean()
-    dual1 = torch.relu(nu + 2 * lam + margin).sum(-1).mean()
-    bound = torch.relu(torch.linalg.eigvalsh(c.W) - w_ub).sum(-1).mean()
+    B = c.W.shape[0]
+    R = torch.linalg.cholesky(c.W)
+    # W_qq = R_qq R_qq^T with R_qq the leading block of R: no second factorisation for C1.
+    contraction, mu_top = eig_hinge(_solve_sym(R, c.Q0), 2 * lam + margin)
+    dual1, nu_top = eig_hinge(_solve_sym(R[:, Q_BLOCK, Q_BLOCK], c.C1_0), 2 * lam + margin)
+    bound, _ = eig_hinge(c.W, -w_ub, prescreen=True)
+    contraction, dual1, bound = contraction / B, dual1 / B, bound / B
     loss = contraction + dual1 + bound
     parts = {"contraction": contraction.item(), "dual1": dual1.item(), "bound": bound.item()}
     if c.C2 is not None:
@@ -158,8 +188,8 @@ def training_loss(
         loss = loss + c2_weight * c2
         parts["c2"] = c2.item()
     with torch.no_grad():
-        parts["p1"] = (mu[:, -1] < -2 * lam).double().mean().item()
-        parts["p2"] = (nu[:, -1] < -2 * lam).double().mean().item()
+        parts["p1"] = (mu_top < -2 * lam).double().mean().item()
+        parts["p2"] = (nu_top < -2 * lam).double().mean().item()
     return loss, parts
 
 

@@ -237,7 +237,12 @@ def train(
             opt.step()
             for key, v in {"loss": loss.item(), **parts}.items():
                 run[key] = run.get(key, 0.0) + v
-            bar.set_postfix(loss=f"{run['loss'] / (k + 1):.4f}", p1=f"{run['p1'] / (k + 1):.3f}", p2=f"{run['p2'] / (k + 1):.3f}")
+            bar.set_postfix(
+                loss=f"{run['loss'] / (k + 1):.4f}",
+                p1=f"{run['p1'] / (k + 1):.3f}",
+                p2=f"{run['p2'] / (k + 1):.3f}",
+                active=f"{run.get('active', k + 1) / (k + 1):.2f}",
+            )
         bar.close()
         model.eval()
         val = _validate(model, val_set, cfg)
