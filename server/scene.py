@@ -205,36 +205,8 @@ class Scene:
             self.gust_btn = gui.add_button("Gust", hint=f"{GUST_MS:g} m/s for {GUST_S[0]:g} s in the wind direction")
             self.clear_btn = gui.add_button("Clear disturbances")
         with gui.add_folder("Charts"):
-            axes = ({"label": "t [s]"}, {"label": "[m]"})
-            scales = {"x": {"time": False, "auto": True}, "y": {"auto": True}}
-            self.err_chart = gui.add_uplot(
-                tuple(np.zeros(1) for _ in range(5)),
-                (
-                    uplot.Series(label="t"),
-                    uplot.Series(label="e_x", stroke="#d33", width=1.5),
-                    uplot.Series(label="e_y", stroke="#393", width=1.5),
-                    uplot.Series(label="e_z", stroke="#36c", width=1.5),
-                    uplot.Series(label="|e|", stroke="#222", width=2.0),
-                ),
-                title="payload position error [m]",
-                scales=scales,
-                axes=axes,
-                aspect=1.6,
-            )
-            self.ude_chart = gui.add_uplot(
-                tuple(np.zeros(1) for _ in range(5)),
-                (
-                    uplot.Series(label="t"),
-                    uplot.Series(label="T", stroke="#222", width=2.0),
-                    uplot.Series(label="perp 1", stroke="#d33", width=1.5),
-                    uplot.Series(label="perp 2", stroke="#393", width=1.5),
-                    uplot.Series(label="perp 3", stroke="#36c", width=1.5),
-                ),
-                title="UDE estimation error [N]",
-                scales=scales,
-                axes=({"label": "t [s]"}, {"label": "[N]"}),
-                aspect=1.6,
-            )
+            self.err_chart = _chart(gui, "payload position error [m]", "[m]", [("e_x", "#d33"), ("e_y", "#393"), ("e_z", "#36c"), ("|e|", "#222")])
+            self.ude_chart = _chart(gui, "UDE estimation error [N]", "[N]", [("T", "#222"), ("perp 1", "#d33"), ("perp 2", "#393"), ("perp 3", "#36c")])
         self._wire()
 
     def _wire(self) -> None:
@@ -339,3 +311,16 @@ def status_markdown(p: Published) -> str:
     ]
     lines += [f"⚠ {w}" for w in st.warnings]
     return "  \n".join(lines)
+
+
+def _chart(gui, title: str, unit: str, series: list[tuple[str, str]]):
+    """A live uPlot chart of len(series) signals against sim time; black is drawn thicker."""
+    return gui.add_uplot(
+        tuple(np.zeros(1) for _ in range(len(series) + 1)),
+        (uplot.Series(label="t"),)
+        + tuple(uplot.Series(label=n, stroke=c, width=2.0 if c == "#222" else 1.5) for n, c in series),
+        title=title,
+        scales={"x": {"time": False, "auto": True}, "y": {"auto": True}},
+        axes=({"label": "t [s]"}, {"label": unit}),
+        aspect=1.6,
+    )
