@@ -11,7 +11,10 @@ from sim_core.ccm.data import generator, sample_training
 from sim_core.ccm.jacobians import controller_jacobian, loop_jacobian
 from sim_core.params import PhysicalParams
 
-AUTHORS = "/work/shared/reference/acc2026_model_best.pth.tar"
+from conftest import SHARED
+
+AUTHORS = str(SHARED / "reference" / "acc2026_model_best.pth.tar")
+PICKLED = str(SHARED / "reference" / "acc2026_controller_best_pickled_module.pth.tar")
 SOURCES = [AUTHORS] + ([None] if DEFAULT_CHECKPOINT.is_file() else [])
 
 
@@ -55,4 +58,4 @@ def test_load_refuses_what_is_not_a_checkpoint(tmp_path):
     with pytest.raises(CheckpointError):
         load(bad)
     with pytest.raises(CheckpointError):
-        load("/work/shared/reference/acc2026_controller_best_pickled_module.pth.tar")
+        load(PICKLED)

@@ -11,7 +11,9 @@ from sim_core.ccm import DEFAULT_CHECKPOINT, load
 from sim_core.ccm.certify import certify, plot_histogram, public
 from sim_core.ccm.checkpoint import load_checkpoint
 
-AUTHORS = "/work/shared/reference/acc2026_model_best.pth.tar"
+from conftest import SHARED
+
+AUTHORS = str(SHARED / "reference" / "acc2026_model_best.pth.tar")
 
 
 @pytest.mark.parametrize("f_b", [5.0, 3.0])

@@ -16,8 +16,11 @@ from sim_core.ccm import cli, train as train_mod
 from sim_core.ccm.checkpoint import load_checkpoint, save_checkpoint
 from sim_core.ccm.model import build_model
 
+from conftest import SHARED
+
 ROOT = Path(__file__).resolve().parents[1]
-AUTHORS = "/work/shared/reference/acc2026_model_best.pth.tar"
+AUTHORS = str(SHARED / "reference" / "acc2026_model_best.pth.tar")
+PICKLED = str(SHARED / "reference" / "acc2026_controller_best_pickled_module.pth.tar")
 TINY = {
     "n_train": 256,
     "n_val": 64,
@@ -153,7 +156,7 @@ def test_certify_bad_checkpoints_are_one_line_errors(tmp_path, capsys):
         (truncated, "truncated"),
         (mismatched, "shape"),
         (tmp_path / "missing.pt", "no such"),
-        ("/work/shared/reference/acc2026_controller_best_pickled_module.pth.tar", "pickled code"),
+        (PICKLED, "pickled code"),
     ]
     for path, fragment in cases:
         assert cli.main(["certify", str(path), "--samples", "8"]) != 0

@@ -13,8 +13,10 @@ from sim_core.ccm.losses import conditions
 from sim_core.ccm.model import StructuredCCMModel, build_model
 from sim_core.params import PhysicalParams
 
+from conftest import SHARED
+
 P = PhysicalParams()
-AUTHORS = "/work/shared/reference/acc2026_model_best.pth.tar"
+AUTHORS = str(SHARED / "reference" / "acc2026_model_best.pth.tar")
 
 
 def _random_structured(seed: int) -> StructuredCCMModel:
