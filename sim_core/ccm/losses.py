@@ -103,10 +103,11 @@ def rates(c: Conditions) -> tuple[torch.Tensor, torch.Tensor]:
     )
 
 
-def active_samples(c: Conditions, *, lam: float, w_ub: float, margin: float) -> torch.Tensor:
-    """(B,) bool: samples where any hinge of ``training_loss`` is non-zero."""
+def active_samples(
+    c: Conditions, mu: torch.Tensor, nu: torch.Tensor, *, lam: float, w_ub: float, margin: float
+) -> torch.Tensor:
+    """(B,) bool: samples where any hinge of ``training_loss`` is non-zero; mu, nu from ``rates(c)``."""
     with torch.no_grad():
-        mu, nu = rates(c)
         return (
             (mu[:, -1] + 2 * lam + margin > 0)
             | (nu[:, -1] + 2 * lam + margin > 0)
@@ -128,7 +129,7 @@ def batch_loss(
     with torch.no_grad():
         c = conditions(model, s)
         mu, nu = rates(c)
-        act = active_samples(c, lam=lam, w_ub=w_ub, margin=margin)
+        act = active_samples(c, mu, nu, lam=lam, w_ub=w_ub, margin=margin)
     idx = act.nonzero().squeeze(-1)
     stats = {
         "p1": (mu[:, -1] < -2 * lam).double().mean().item(),

@@ -186,6 +186,7 @@ def train(
     if device.type == "cuda" and not torch.cuda.is_available():
         raise TrainError(f"device {cfg.device} requested but CUDA is not available")
     cfg_json = cfg.model_dump_json()
+    version = code_version()  # of the code as loaded now, not as it may be when the run ends
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.arch, f_b=cfg.f_b, a=cfg.a, w_lb=cfg.w_lb).to(dtype)
@@ -286,7 +287,7 @@ def train(
         "selected_epoch": best["epoch"],
         "history": history,
         "train_wall_s": train_wall,
-        "code_version": code_version(),
+        "code_version": version,
         "torch": str(torch.__version__),
         "platform": f"{platform.machine()} {platform.system()}, {torch.get_num_threads()} threads",
     }
