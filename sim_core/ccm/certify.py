@@ -124,6 +124,7 @@ def plot_histogram(report: dict[str, Any], path: str) -> None:
         bins = max(10, int(math.sqrt(len(v))))
         ax.hist(v, bins=bins, range=(lo, hi), alpha=0.5, label=f"{name} (p1 {(v < 0).mean():.4f})")
     ax.axvline(0.0, color="k", lw=1)
+    ax.set_yscale("log")  # a few violations far out in the tail would vanish on a linear axis
     s = report["settings"]
     ax.set_xlabel(f"largest eigenvalue of the contraction matrix (lambda = {s['lam']})")
     ax.set_ylabel("samples")
