@@ -63,6 +63,7 @@ class Service:
         preset: str = "paper",
         models_dir: Path = ckpt.MODELS_DIR,
         speed: float = 1.0,
+        compile: bool = False,
     ) -> None:
         self.host, self.models_dir = host, models_dir
         warnings = []
@@ -72,7 +73,10 @@ class Service:
                 warnings.append(fallback)
         params = make_preset(preset)
         model, info = ckpt.load_named(models_dir, checkpoint)
-        loop = ClosedLoop(params, model, trajectory=trajectory)
+        loop = ClosedLoop(params, model, trajectory=trajectory, compile=compile)
+        if compile:  # build the compiled step now, not in the first real-time period
+            loop.step()
+            loop.reset()
         self.runner = Runner(loop, checkpoint=info, speed=speed, warnings=tuple(warnings))
         self._api_port, self._viser_port = api_port, viser_port
         self.viser: viser.ViserServer | None = None
@@ -145,6 +149,7 @@ def serve(
     checkpoint: str | None = None,
     trajectory: str = "figure8",
     preset: str = "paper",
+    compile: bool = False,
 ) -> int:
     """Run the service until SIGINT/SIGTERM; exit code 0 on a clean stop, 2 when it cannot start."""
     stop = threading.Event()
@@ -157,7 +162,8 @@ def serve(
     signal.signal(signal.SIGTERM, on_signal)
     try:
         svc = Service(
-            host=host, api_port=api_port, viser_port=viser_port, checkpoint=checkpoint, trajectory=trajectory, preset=preset
+            host=host, api_port=api_port, viser_port=viser_port, checkpoint=checkpoint, trajectory=trajectory,
+            preset=preset, compile=compile,
         )
         svc.start()
     except (OSError, ValueError, LookupError, RuntimeError) as e:  # CheckpointError is a ValueError

@@ -29,6 +29,11 @@ def add_parsers(subparsers) -> None:
     )
     p.add_argument("--trajectory", default="figure8", choices=TRAJECTORIES)
     p.add_argument("--preset", default="paper", choices=PRESET_NAMES)
+    p.add_argument(
+        "--compile",
+        action="store_true",
+        help="torch.compile the step (about 5x faster a step, fewer missed deadlines; 5-40 s to build at start)",
+    )
     p.set_defaults(func=_serve)
 
 
@@ -42,4 +47,5 @@ def _serve(args: argparse.Namespace) -> int:
         checkpoint=args.checkpoint,
         trajectory=args.trajectory,
         preset=args.preset,
+        compile=args.compile,
     )

@@ -7,7 +7,6 @@ CLI only call ``step``, ``run``, ``reset``, ``set_ude``, ``set_model`` and ``sna
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, field
 
 import torch
@@ -16,7 +15,7 @@ from sim_core import dynamics, ude
 from sim_core.ccm.model import CCMModel
 from sim_core.disturbance import DisturbanceSet
 from sim_core.params import SimParams
-from sim_core.reference import ReferenceMode, ReferenceStream
+from sim_core.reference import ReferenceMode, ReferenceStream, reference_step
 from sim_core.state import N_STATE
 from sim_core.step import Stepper, StepOut
 
@@ -82,8 +81,11 @@ class ClosedLoop:
     ) -> None:
         self.params = params
         self.compiled = compile
+        self.model: CCMModel | None = None
         self.stepper = Stepper(params)
         self._core = torch.compile(self.stepper, dynamic=False) if compile else self.stepper
+        ref_step = reference_step(params.physical, params.dt)
+        self._ref_step = torch.compile(ref_step, dynamic=False) if compile else ref_step
         self.set_model(model)
         self.trajectory = trajectory
         self.reference_mode = reference_mode
@@ -104,7 +106,7 @@ class ClosedLoop:
         """
         trajectory = trajectory or self.trajectory
         p = self.params
-        reference = ReferenceStream(trajectory, p.physical, p.dt, mode=self.reference_mode, compile=self.compiled)
+        reference = ReferenceStream(trajectory, p.physical, p.dt, mode=self.reference_mode, step_fn=self._ref_step)
         if x0 is None:
             x = reference.at(0)[0].expand(self.batch, N_STATE).clone()
         else:
@@ -130,11 +132,19 @@ class ClosedLoop:
         self.last_record = None
 
     def set_model(self, model: CCMModel) -> None:
-        """Fly ``model``'s networks with the run's control bound f_b and saturation a (the
-        preset decides them, not the checkpoint)."""
-        flown = copy.copy(model)  # shares the weights; only the two scalars differ
-        flown.f_b, flown.a = self.params.controller.f_b, self.params.controller.a
-        self.model = flown
+        """Fly ``model``'s controller with the run's control bound f_b and saturation a (the
+        preset decides them, not the checkpoint).
+
+        The loop keeps one flown module and copies new weights into it in place, so a swap
+        between steps never triggers a recompile of a compiled step.
+        """
+        if getattr(self, "model", None) is None:
+            self.model = CCMModel(f_b=self.params.controller.f_b, a=self.params.controller.a).to(torch.float64)
+            self.model.requires_grad_(False)
+        with torch.no_grad():
+            for name in ("model_u_w1", "model_u_w2"):
+                for dst, src in zip(getattr(self.model, name).parameters(), getattr(model, name).parameters()):
+                    dst.copy_(src)
 
     def set_ude(self, enabled: bool) -> None:
         self.ude_enabled = bool(enabled)

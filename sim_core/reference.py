@@ -92,18 +92,30 @@ def flat_reference(name: str, t: torch.Tensor, p: PhysicalParams) -> tuple[torch
     return x, k.flatten(1)
 
 
+def reference_step(p: PhysicalParams, dt: float):
+    """One RK4 step of the undisturbed model under k*: step(x (1, 18), k (3, 9) at the stage
+    times) -> (1, 18)."""
+    zero_d = torch.zeros(1, 12, dtype=torch.float64)
+
+    def step(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        return rk4(x, dt, lambda y, c: dynamics.xdot(y, k[int(2 * c)].unsqueeze(0), zero_d, p))
+
+    return step
+
+
 class ReferenceStream:
     """x*_i and k*_i on the dt grid, produced as the loop asks for them.
 
     The feed-forward k* (at every RK4 stage time) is computed ahead, vectorised, in blocks of
     ``block`` steps, which is cheap; x* is integrated one RK4 step per new index, so no call
-    stalls the real-time loop. ``compile=True`` compiles that one step. ``at(i)`` returns
+    stalls the real-time loop. ``step_fn`` (from ``reference_step``, maybe compiled) does that
+    step; one function can serve every stream of a loop, so resets never recompile. ``at(i)`` returns
     (x* (18,), k* (9,)); steps before the last ``forget_before`` are dropped.
     """
 
     def __init__(
         self, name: str, p: PhysicalParams, dt: float, *, mode: ReferenceMode = "rk4", block: int = 1024,
-        compile: bool = False,
+        step_fn=None,
     ) -> None:
         if name not in TRAJECTORIES:
             raise ValueError(f"unknown trajectory {name!r}; choose one of {', '.join(TRAJECTORIES)}")
@@ -114,8 +126,7 @@ class ReferenceStream:
         self._xs = [initial_reference(name, p)]  # x*_i for i = start, start + 1, ...
         self._k_start = 0  # step index of self._k[0]
         self._k = torch.empty(0, 3, 9, dtype=torch.float64)  # k* at t_i, t_i + dt/2, t_i + dt
-        self._zero_d = torch.zeros(1, 12, dtype=torch.float64)
-        self._rk4 = torch.compile(self._rk4_step, dynamic=False) if compile else self._rk4_step
+        self._rk4 = step_fn or reference_step(p, dt)
 
     def _ff(self, t: torch.Tensor) -> torch.Tensor:
         if self.mode == "flat":
@@ -131,10 +142,6 @@ class ReferenceStream:
             self._k = self._ff(t.flatten()).view(self.block, 3, 9)
             j = 0
         return self._k[j]
-
-    def _rk4_step(self, x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
-        """One RK4 step of the undisturbed model under k*: x (1, 18), k (3, 9) -> (1, 18)."""
-        return rk4(x, self.dt, lambda y, c: dynamics.xdot(y, k[int(2 * c)].unsqueeze(0), self._zero_d, self.p))
 
     def at(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
         """x*_i (18,), k*_i (9,) at step i (t = i dt)."""
