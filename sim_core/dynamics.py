@@ -11,10 +11,6 @@ from sim_core.params import PhysicalParams
 from sim_core.state import N_DRONES, cable_proj, cable_vel, payload_pos, payload_vel, per_drone
 
 
-class DomainError(RuntimeError):
-    """The state has left the set where the model is defined (|r_j| >= l, or not finite)."""
-
-
 def solve3(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Solve A y = b for 3x3 systems by Cramer's rule: A (..., 3, 3), b (..., 3) -> (..., 3).
 
@@ -193,7 +189,6 @@ def total_energy(x: torch.Tensor, p: PhysicalParams) -> torch.Tensor:
 
 __all__ = [
     "N_DRONES",
-    "DomainError",
     "b_dot",
     "b_matrices",
     "cable_height",
