@@ -122,8 +122,6 @@ def summarize(tr: dict, steps_per_s: float, alive, reasons) -> dict:
 
 
 def cmd_simulate(args) -> int:
-    import torch
-
     from sim_core.closed_loop import ClosedLoop
     from sim_core.traces import SIGNALS
 
@@ -135,7 +133,6 @@ def cmd_simulate(args) -> int:
         params, model, trajectory=args.trajectory, batch=args.batch if x0 is None or x0.dim() == 1 else x0.shape[0],
         x0=x0, seed=args.seed, reference_mode=args.reference,
     )
-    torch.manual_seed(args.seed)
     t0 = time.perf_counter()
     traces = cl.run(n, progress=not args.quiet, stop_when_all_dead=False)
     rate = n / (time.perf_counter() - t0)

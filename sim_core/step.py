@@ -101,13 +101,13 @@ class Stepper:
         w_d, wdot_d = att.rates_from_history(R_d, R_hist[:, 0], R_hist[:, 1], self.p.dt, gates[2:])
         return R_d, f, w_d, wdot_d
 
-    def _applied(self, q, f):
-        """zeta_j = R_j e3 f_j + m_j g_I: (B, 9)."""
-        return (att.quat_to_rot(q)[..., :, 2] * f.unsqueeze(-1) + self.mg).flatten(1)
+    def _applied(self, R, f):
+        """zeta_j = R_j e3 f_j + m_j g_I from the drones' rotations R (B, 3, 3, 3): (B, 9)."""
+        return (R[..., :, 2] * f.unsqueeze(-1) + self.mg).flatten(1)
 
-    def _torque(self, q, w, R_d, w_d, wdot_d):
+    def _torque(self, R, w, R_d, w_d, wdot_d):
         a = self.p.attitude
-        return att.agas_torque(att.quat_to_rot(q), w, R_d, w_d, wdot_d, self.J, a.b_r, a.b_omega)
+        return att.agas_torque(R, w, R_d, w_d, wdot_d, self.J, a.b_r, a.b_omega)
 
     def _zoh(self, feedback, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates):
         p, dt = self.p, self.p.dt
@@ -120,13 +120,18 @@ class Stepper:
             return x_new, q, w, R_hist[:, 0], k1, zeta_nn, zeta_c, zeta_c
         R_d, f, w_d, wdot_d = self._command(zeta_c, R_hist, gates)
 
+        first_applied: list[torch.Tensor] = []
+
         def deriv(y):
             xs, qs, ws = y
-            tau = self._torque(qs, ws, R_d, w_d, wdot_d)
+            R = att.quat_to_rot(qs)
+            applied = self._applied(R, f)
+            if not first_applied:
+                first_applied.append(applied)
             return (
-                dynamics.xdot(xs, self._applied(qs, f), delta, P),
+                dynamics.xdot(xs, applied, delta, P),
                 att.quat_deriv(qs, ws, a.quat_norm_gain),
-                att.rate_deriv(ws, tau, self.J, self.J_inv),
+                att.rate_deriv(ws, self._torque(R, ws, R_d, w_d, wdot_d), self.J, self.J_inv),
             )
 
         y0 = (x, q, w)
@@ -135,7 +140,7 @@ class Stepper:
         k3 = deriv(_axpy(y0, 0.5 * dt, k2))
         k4 = deriv(_axpy(y0, dt, k3))
         x_new, q_new, w_new = (y + dt * (b1 + 2 * b2 + 2 * b3 + b4) / 6 for y, b1, b2, b3, b4 in zip(y0, k1, k2, k3, k4))
-        return x_new, q_new, w_new, R_d, k1[0], zeta_nn, zeta_c, self._applied(q, f)
+        return x_new, q_new, w_new, R_d, k1[0], zeta_nn, zeta_c, first_applied[0]
 
     def _per_stage(self, feedback, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates):
         p, dt = self.p, self.p.dt
@@ -153,10 +158,10 @@ class Stepper:
                 R_d, f, w_d, wdot_d = self._command(zeta_c, R_hist, gates)
                 # the authors' rotation update: torque at the step's start, then RK4 of the rate
                 # with that torque and of the quaternion with the old rate
-                tau = self._torque(q, w, R_d, w_d, wdot_d)
+                tau = self._torque(att.quat_to_rot(q), w, R_d, w_d, wdot_d)
                 w_new = rk4(w, dt, lambda v, c: att.rate_deriv(v, tau, self.J, self.J_inv))
                 q_new = rk4(q, dt, lambda v, c: att.quat_deriv(v, w, a.quat_norm_gain))
-                applied = self._applied(q_new, f)
+                applied = self._applied(att.quat_to_rot(q_new), f)
             else:
                 R_d, q_new, w_new, applied = R_hist[:, 0], q, w, zeta_c
             if not first:

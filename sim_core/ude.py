@@ -27,15 +27,6 @@ class UDEState:
     def zeros(cls, B: int, dtype=torch.float64) -> "UDEState":
         return cls(torch.zeros(B, 3, 3, dtype=dtype), torch.zeros(B, 3, dtype=dtype), torch.zeros(B, 3, dtype=dtype))
 
-    def select(self, keep: torch.Tensor, other: "UDEState") -> "UDEState":
-        """Per scenario, self where keep (B,) else other."""
-        k2, k3 = keep.view(-1, 1), keep.view(-1, 1, 1)
-        return UDEState(
-            torch.where(k3, self.delta_hat, other.delta_hat),
-            torch.where(k2, self.integral, other.integral),
-            torch.where(k2, self.delta_T_hat, other.delta_T_hat),
-        )
-
 
 def perp_projector(lvec: torch.Tensor, l: float) -> torch.Tensor:
     """1 - l_j l_j^T / l^2: lvec (B, 3, 3) -> (B, 3, 3, 3)."""
