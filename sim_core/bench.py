@@ -33,7 +33,12 @@ def run_bench(*, steps: int = 2000, batch: int = 1024, compile: bool = True, tra
     torch.set_num_threads(1)
     model, _ = load_checkpoint(AUTHORS)
     p = preset("paper")
-    res: dict = {"torch": torch.__version__, "threads": torch.get_num_threads(), "cpus": os.cpu_count()}
+    res: dict = {
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "cpus": os.cpu_count(),
+        "network_dtype": p.controller.network_dtype,
+    }
     single_eager = _rate(ClosedLoop(p, model, trajectory="figure8"), max(steps // 4, 10), 20)
     res["single_steps_per_s_eager"] = round(single_eager, 1)
     if compile:

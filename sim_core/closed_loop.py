@@ -15,7 +15,7 @@ from sim_core import dynamics, ude
 from sim_core.ccm.model import CCMModel
 from sim_core.disturbance import DisturbanceSet
 from sim_core.params import SimParams
-from sim_core.reference import ReferenceMode, ReferenceStream, reference_step
+from sim_core.reference import ReferenceMode, ReferenceStream
 from sim_core.state import N_STATE
 from sim_core.step import Stepper, StepOut
 
@@ -82,10 +82,8 @@ class ClosedLoop:
         self.params = params
         self.compiled = compile
         self.model: CCMModel | None = None
-        self.stepper = Stepper(params)
-        self._core = torch.compile(self.stepper, dynamic=False) if compile else self.stepper
-        ref_step = reference_step(params.physical, params.dt)
-        self._ref_step = torch.compile(ref_step, dynamic=False) if compile else ref_step
+        self.stepper = Stepper(params, integrate_reference=reference_mode == "rk4")
+        self._core = _compiled(self.stepper) if compile else self.stepper
         self.set_model(model)
         self.trajectory = trajectory
         self.reference_mode = reference_mode
@@ -106,7 +104,7 @@ class ClosedLoop:
         """
         trajectory = trajectory or self.trajectory
         p = self.params
-        reference = ReferenceStream(trajectory, p.physical, p.dt, mode=self.reference_mode, step_fn=self._ref_step)
+        reference = ReferenceStream(trajectory, p.physical, p.dt, mode=self.reference_mode)
         if x0 is None:
             x = reference.at(0)[0].expand(self.batch, N_STATE).clone()
         else:
@@ -132,14 +130,15 @@ class ClosedLoop:
         self.last_record = None
 
     def set_model(self, model: CCMModel) -> None:
-        """Fly ``model``'s controller with the run's control bound f_b and saturation a (the
-        preset decides them, not the checkpoint).
+        """Fly ``model``'s controller with the run's control bound f_b, saturation a and network
+        precision (the preset decides them, not the checkpoint).
 
         The loop keeps one flown module and copies new weights into it in place, so a swap
         between steps never triggers a recompile of a compiled step.
         """
+        c = self.params.controller
         if getattr(self, "model", None) is None:
-            self.model = CCMModel(f_b=self.params.controller.f_b, a=self.params.controller.a).to(torch.float64)
+            self.model = CCMModel(f_b=c.f_b, a=c.a).to(getattr(torch, c.network_dtype))
             self.model.requires_grad_(False)
         with torch.no_grad():
             for name in ("model_u_w1", "model_u_w2"):
@@ -160,10 +159,8 @@ class ClosedLoop:
     def step(self) -> StepRecord:
         """Advance every live scenario by dt; dead ones stay frozen at their last good state."""
         s, p = self.state, self.params
-        x_ref, k_ref = self.reference.at(s.i)
+        x_ref, _ = self.reference.at(s.i)
         self.reference.forget_before(s.i)
-        B = s.x.shape[0]
-        x_ref_b, k_ref_b = x_ref.expand(B, N_STATE), k_ref.expand(B, 9)
         delta, _ = self.disturbances.sample(s.t, s.x)
         est = s.est
         if s.i == p.ude.start_step and p.ude.zero_initial_momentum:
@@ -171,12 +168,14 @@ class ClosedLoop:
             est = ude.UDEState(est.delta_hat, ude.momentum(s.x, p.physical), est.delta_T_hat)
         out: StepOut = self._core(
             self.model.feedback, s.alive, s.x, s.q, s.w, s.R_hist, est.delta_hat, est.integral, est.delta_T_hat,
-            x_ref_b, k_ref_b, delta, self._gates(s.i),
+            x_ref, self.reference.stage_feedforward(s.i), delta, self._gates(s.i),
         )
+        if out.x_ref_next is not None:
+            self.reference.push(s.i + 1, out.x_ref_next)
         rec = StepRecord(
             t=s.t,
             x=s.x,
-            x_ref=x_ref_b,
+            x_ref=x_ref.expand_as(s.x),
             zeta_nn=out.zeta_nn,
             zeta_cmd=out.zeta_cmd,
             zeta_applied=out.zeta_applied,
@@ -193,9 +192,8 @@ class ClosedLoop:
         return rec
 
     def _commit(self, s: LoopState, out: StepOut) -> None:
-        dead = s.alive & ~out.ok
-        if bool(dead.any()):
-            for b in torch.nonzero(dead).flatten().tolist():
+        if not bool(out.ok.all()):  # one check in the common case, all still flying
+            for b in torch.nonzero(s.alive & ~out.ok).flatten().tolist():
                 s.reason[b] = domain_reason(out.x_try[b], self.params.physical, s.t + self.params.dt)
         s.x, s.q, s.w, s.R_hist = out.x, out.q, out.w, out.R_hist
         s.est = ude.UDEState(out.delta_hat, out.integral, out.delta_T_hat)
@@ -257,6 +255,23 @@ class ClosedLoop:
         tr.alive = self.state.alive.clone()
         tr.reason = list(self.state.reason)
         return tr
+
+
+def _compiled(fn):
+    """``torch.compile`` for one scenario's step, where per-call overhead is most of the cost.
+
+    - ``cpp_wrapper``: the generated wrapper is C++, not Python; it halves the ~100 small
+      buffer views and kernel calls' cost per step.
+    - Tensor guards only: dynamo otherwise re-checks ~600 facts about the Python objects the
+      step reads (every field of the preset, the flown module's structure) on every call.
+      Those cannot change under a ``ClosedLoop``: the params are frozen pydantic models, the
+      stepper and the flown module live as long as the loop, and ``set_model`` copies weights
+      in place (tensor data, not guarded). Shapes, dtypes and strides are still checked, so a
+      reset to another batch size recompiles as it should.
+    Measured (``slungsim bench``, 1 thread): 1,275 -> ~2,700 single-scenario steps/s.
+    """
+    options = {"cpp_wrapper": True, "guard_filter_fn": torch.compiler.keep_tensor_guards_unsafe}
+    return torch.compile(fn, dynamic=False, options=options)
 
 
 def domain_reason(x: torch.Tensor, p, t: float) -> str:

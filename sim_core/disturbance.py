@@ -79,9 +79,9 @@ def drag_forces(x: torch.Tensor, wind: torch.Tensor, p: PhysicalParams, d: DragP
 def noise_sample(n: NoiseParams, shape: tuple[int, ...], gen: torch.Generator, dtype=torch.float64) -> torch.Tensor:
     """One draw of the stochastic part: 'uniform' scale U(0, 1), 'gaussian' scale N(0, 1)."""
     if n.kind == "uniform":
-        return n.scale * torch.rand(shape, generator=gen, dtype=dtype)
+        return torch.rand(shape, generator=gen, dtype=dtype).mul_(n.scale)
     if n.kind == "gaussian":
-        return n.scale * torch.randn(shape, generator=gen, dtype=dtype)
+        return torch.randn(shape, generator=gen, dtype=dtype).mul_(n.scale)
     return torch.zeros(shape, dtype=dtype)
 
 
@@ -117,10 +117,11 @@ class DisturbanceSet:
     def sample(self, t: float, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(delta (B, 12), wind (3,)) at time t for states x (B, 18)."""
         B = x.shape[0]
-        delta = self._constant.to(x.dtype).expand(B, N_DIST).clone()
         n = self.base.noise
         if n.kind != "none" and (n.off_at is None or t < n.off_at):
-            delta += noise_sample(n, (B, N_DIST), self.gen, x.dtype)
+            delta = noise_sample(n, (B, N_DIST), self.gen, x.dtype).add_(self._constant)
+        else:
+            delta = self._constant.to(x.dtype).expand(B, N_DIST).clone()
         wind = None
         for d in self.items.values():
             s = d.envelope(t)

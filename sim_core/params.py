@@ -47,6 +47,13 @@ class ControllerParams(_Model):
         False,
         description="authors' RK4 staging: keep the step-start error x_i - x*_i in every stage",
     )
+    network_dtype: Literal["float32", "float64"] = Field(
+        "float32",
+        description=(
+            "precision of the flown networks (the rest of the loop is float64). float32 is what"
+            " the authors' code flies, and it halves the ~1.5 MB of weights read every step"
+        ),
+    )
 
 
 class UDEParams(_Model):

@@ -108,15 +108,12 @@ class ReferenceStream:
 
     The feed-forward k* (at every RK4 stage time) is computed ahead, vectorised, in blocks of
     ``block`` steps, which is cheap; x* is integrated one RK4 step per new index, so no call
-    stalls the real-time loop. ``step_fn`` (from ``reference_step``, maybe compiled) does that
-    step; one function can serve every stream of a loop, so resets never recompile. ``at(i)`` returns
-    (x* (18,), k* (9,)); steps before the last ``forget_before`` are dropped.
+    stalls the real-time loop. A closed loop integrates x* inside its own step and ``push``es
+    it, so the stream integrates only what nobody pushed. ``at(i)`` returns (x* (18,), k* (9,));
+    steps before the last ``forget_before`` are dropped.
     """
 
-    def __init__(
-        self, name: str, p: PhysicalParams, dt: float, *, mode: ReferenceMode = "rk4", block: int = 1024,
-        step_fn=None,
-    ) -> None:
+    def __init__(self, name: str, p: PhysicalParams, dt: float, *, mode: ReferenceMode = "rk4", block: int = 1024) -> None:
         if name not in TRAJECTORIES:
             raise ValueError(f"unknown trajectory {name!r}; choose one of {', '.join(TRAJECTORIES)}")
         if mode not in ("rk4", "flat"):
@@ -126,14 +123,14 @@ class ReferenceStream:
         self._xs = [initial_reference(name, p)]  # x*_i for i = start, start + 1, ...
         self._k_start = 0  # step index of self._k[0]
         self._k = torch.empty(0, 3, 9, dtype=torch.float64)  # k* at t_i, t_i + dt/2, t_i + dt
-        self._rk4 = step_fn or reference_step(p, dt)
+        self._rk4 = reference_step(p, dt)
 
     def _ff(self, t: torch.Tensor) -> torch.Tensor:
         if self.mode == "flat":
             return flat_reference(self.name, t, self.p)[1]
         return feedforward(self.name, t, self.p)
 
-    def _stage_ff(self, i: int) -> torch.Tensor:
+    def stage_feedforward(self, i: int) -> torch.Tensor:
         """k* at the three stage times of step i: (3, 9)."""
         j = i - self._k_start
         if not 0 <= j < self._k.shape[0]:
@@ -152,8 +149,14 @@ class ReferenceStream:
             return x[0], k[0]
         while i - self._start >= len(self._xs):
             n = self._start + len(self._xs) - 1
-            self._xs.append(self._rk4(self._xs[-1].unsqueeze(0), self._stage_ff(n))[0])
-        return self._xs[i - self._start], self._stage_ff(i)[0]
+            self._xs.append(self._rk4(self._xs[-1].unsqueeze(0), self.stage_feedforward(n))[0])
+        return self._xs[i - self._start], self.stage_feedforward(i)[0]
+
+    def push(self, i: int, x: torch.Tensor) -> None:
+        """Take x*_i (18,), integrated by the caller from x*_{i-1} and ``stage_feedforward(i - 1)``
+        with ``reference_step``; ignored unless i is the next index the stream lacks."""
+        if self.mode == "rk4" and i == self._start + len(self._xs):
+            self._xs.append(x)
 
     def forget_before(self, i: int) -> None:
         """Drop cached steps before i, keeping memory bounded in an endless run."""

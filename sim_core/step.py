@@ -10,8 +10,11 @@ Two stagings (``AttitudeParams.staging``):
   (``../shared/reference/README.md``, "How the authors' loop orders one step").
 
 Shapes: x (B, 18), q (B, 3, 4), w (B, 3, 3), R_hist (B, 2, 3, 3, 3), est_* as ``UDEState``,
-x_ref (B, 18), k_ref (B, 9), delta (B, 12), gates (4,) = [UDE on, UDE updates, omega_d
-valid, its rate valid] as 0/1.
+x_ref (18,), k_stages (3, 9) = k* at t_i, t_i + dt/2, t_i + dt, delta (B, 12), gates (4,) =
+[UDE on, UDE updates, omega_d valid, its rate valid] as 0/1.
+
+The reference's own RK4 step (x*_i -> x*_{i+1}, ``reference.reference_step``) runs here too,
+so that a compiled loop pays one call per step, not two.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from sim_core import attitude as att
 from sim_core import dynamics, ude
 from sim_core.integrate import rk4
 from sim_core.params import SimParams
+from sim_core.reference import reference_step
 from sim_core.state import per_drone
 
 Controller = Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None], torch.Tensor]
@@ -47,21 +51,27 @@ class StepOut(NamedTuple):
     ude_perp_hat: torch.Tensor  # (B, 3, 3)
     ude_T_err: torch.Tensor  # (B,)
     ude_perp_err: torch.Tensor  # (B, 3)
+    x_ref_next: torch.Tensor | None  # (18,) x*_{i+1}; None when the stepper does not integrate x*
 
 
 class Stepper:
     """The step arithmetic for one ``SimParams``; ``feedback(x, x_ref, error)`` is the
-    controller's saturated feedback (B, 9)."""
+    controller's saturated feedback (B, 9). ``integrate_reference``: also return x*_{i+1} by
+    RK4 of the undisturbed model (off for the exact flat reference, which needs no integration).
+    """
 
-    def __init__(self, params: SimParams) -> None:
+    def __init__(self, params: SimParams, *, integrate_reference: bool = True) -> None:
         self.p = params
+        self._ref_step = reference_step(params.physical, params.dt) if integrate_reference else None
         P = params.physical
         self.J = torch.diag(torch.tensor(P.J, dtype=torch.float64))
         self.J_inv = torch.linalg.inv(self.J)
         self.mg = torch.tensor([0.0, 0.0, -P.m_q * P.g], dtype=torch.float64)  # m_j g_I
 
-    def __call__(self, feedback: Controller, alive, x, q, w, R_hist, dh, integ, dT, x_ref, k_ref, delta, gates) -> StepOut:
+    def __call__(self, feedback: Controller, alive, x, q, w, R_hist, dh, integ, dT, x_ref, k_stages, delta, gates) -> StepOut:
         p, P, dt = self.p, self.p.physical, self.p.dt
+        x_ref_next = None if self._ref_step is None else self._ref_step(x_ref.unsqueeze(0), k_stages)[0]
+        x_ref, k_ref = x_ref.expand_as(x), k_stages[0].expand(x.shape[0], -1)
         est = ude.UDEState(dh, integ, dT)
         lvec = dynamics.cable_vectors(x, P)
         comp = ude.compensation(est, lvec, P, p.ude) * gates[0]
@@ -93,6 +103,7 @@ class Stepper:
             torch.where(k1, est.delta_T_hat, dT),
             zeta_nn, zeta_c, applied,
             perp_hat, (est.delta_T_hat - dT_true).norm(dim=-1), (perp_hat - dperp_true).norm(dim=-1),
+            x_ref_next,
         )
 
     def _command(self, zeta_c, R_hist, gates):

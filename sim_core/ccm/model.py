@@ -75,11 +75,14 @@ class CCMModel(nn.Module):
         """Saturated feedback part tanh(a K2 tanh(K1 e)) f_b: (B, 9).
 
         error: (B, 18), defaults to x - x_ref; the authors' RK4 staging passes a held error.
+        The error is formed in the caller's precision before any cast to the networks'.
         """
         e = x - x_ref if error is None else error
-        K1, K2 = self.gains(x, x_ref)
-        inner = torch.tanh(K1 @ e.unsqueeze(-1))
-        return torch.tanh(self.a * (K2 @ inner)).squeeze(-1) * self.f_b
+        # the networks run in their weights' precision; the state stays in the caller's
+        net = self.model_u_w1[0].weight.dtype
+        K1, K2 = self.gains(x.to(net), x_ref.to(net))
+        inner = torch.tanh(K1 @ e.to(net).unsqueeze(-1))
+        return (torch.tanh(self.a * (K2 @ inner)).squeeze(-1) * self.f_b).to(x.dtype)
 
     def control(self, x: torch.Tensor, x_ref: torch.Tensor, u_ref: torch.Tensor) -> torch.Tensor:
         """zeta_nn,sat: x, x_ref (B, 18), u_ref (B, 9) -> (B, 9)."""
