@@ -116,13 +116,13 @@ def test_bad_flag_value_and_missing_resume_state(tmp_path, capsys):
 
 
 def test_nan_loss_stops_with_the_epoch_and_writes_no_model(tmp_path, capsys, monkeypatch):
-    real = train_mod.training_loss
+    real = train_mod.batch_loss
 
     def nan_loss(*a, **kw):
         loss, parts = real(*a, **kw)
         return loss * float("nan"), parts
 
-    monkeypatch.setattr(train_mod, "training_loss", nan_loss)
+    monkeypatch.setattr(train_mod, "batch_loss", nan_loss)
     cfg = _write(tmp_path / "tiny.json", TINY)
     out = tmp_path / "m.pt"
     assert cli.main(["train", "--config", str(cfg), "--out", str(out), "--quiet"]) != 0

@@ -90,7 +90,8 @@ def test_envelope_samples_are_near_the_references():
 
 
 def test_active_set_loss_equals_full_batch():
-    """Differentiating only the samples with an active hinge changes neither value nor gradient."""
+    """Differentiating only the samples with an active hinge changes neither value nor gradient,
+    eagerly or through the compiled loss the trainer uses by default."""
     x, x_ref, u_ref = sample_training(64, generator("validate", 5), P)
     s = Samples.build(x, x_ref, u_ref, P)
     m = _model("c3m-structured", seed=4, scale=0.3)
@@ -99,16 +100,21 @@ def test_active_set_loss_equals_full_batch():
         mu, nu = rates(conditions(m, s))
     kw = dict(lam=0.0, w_ub=10.0, margin=-float(torch.maximum(mu[:, -1], nu[:, -1]).median()))
     results = []
-    for fn in (lambda: batch_loss(m, s, **kw), lambda: training_loss(conditions(m, s), **kw)):
+    for fn in (
+        lambda: batch_loss(m, s, **kw),
+        lambda: training_loss(conditions(m, s), **kw),
+        lambda: batch_loss(m, s, **kw, compile=True),
+    ):
         m.zero_grad()
         loss, parts = fn()
         loss.backward()
         results.append((loss.detach(), torch.cat([q.grad.flatten() for q in m.parameters()]), parts))
-    (l1, g1, p1), (l2, g2, p2) = results
+    (l1, g1, p1), (l2, g2, p2), (l3, g3, p3) = results
     assert 0.0 < p1["active"] < 1.0  # both kinds of samples are present
-    torch.testing.assert_close(l1, l2, rtol=1e-10, atol=1e-12)
-    torch.testing.assert_close(g1, g2, rtol=1e-8, atol=1e-10)
-    assert p1["p1"] == p2["p1"] and p1["p2"] == p2["p2"]
+    for loss, grad, parts in ((l1, g1, p1), (l3, g3, p3)):
+        torch.testing.assert_close(loss, l2, rtol=1e-10, atol=1e-12)
+        torch.testing.assert_close(grad, g2, rtol=1e-8, atol=1e-10)
+        assert parts["p1"] == p2["p1"] and parts["p2"] == p2["p2"]
 
 
 @pytest.mark.parametrize("prescreen", [False, True])

@@ -7,7 +7,10 @@ matrices alone.
 
 Both run the same loss, model, batch and precision; the baseline builds every Jacobian with a
 loop of ``autograd.grad`` (the C3M way) and recomputes the dynamics Jacobians per step, while the
-trainer has them precomputed per dataset (that one-off cost is reported separately).
+trainer has them precomputed per dataset (that one-off cost is reported separately). The
+trainer's side runs as ``slungsim train`` does by default: through the compiled loss (its build,
+once per process, is reported as ``train_compile_s``) and fused Adam. ``conditions_speedup``
+compares the two eagerly.
 """
 
 from __future__ import annotations
@@ -19,9 +22,9 @@ from typing import Callable
 import torch
 
 from sim_core.ccm.data import Samples, generator, sample_training
-from sim_core.ccm.losses import conditions, reference_conditions, training_loss
+from sim_core.ccm.losses import conditions, model_loss, model_loss_compiled, reference_conditions, training_loss
 from sim_core.ccm.model import build_model
-from sim_core.ccm.train import TrainConfig
+from sim_core.ccm.train import TrainConfig, make_optimizer
 from sim_core.params import PhysicalParams
 
 
@@ -38,14 +41,17 @@ def _median_time(fn: Callable[[], None], repeats: int) -> float:
 def bench_train(
     batch: int = 256,
     *,
-    repeats: int = 5,
-    baseline_repeats: int = 2,
+    repeats: int = 9,
+    baseline_repeats: int = 3,
     arch: str = "c3m-structured",
     dtype: str = TrainConfig.model_fields["dtype"].default,
+    compile: bool = TrainConfig.model_fields["compile"].default,
 ) -> dict:
     """Seconds per training step (forward, backward, Adam) for both implementations, and their ratio.
 
     dtype: of model and data for both (default: the trainer's default precision).
+    compile: the trainer's step through ``model_loss_compiled``, as ``slungsim train`` runs it
+    by default (the baseline stays eager: its loops of ``autograd.grad`` do not compile).
     """
     p = PhysicalParams()
     x, x_ref, u_ref = sample_training(batch, generator("train", 0), p)
@@ -54,11 +60,12 @@ def bench_train(
     terms_s = time.perf_counter() - t
     torch.manual_seed(0)
     model = build_model(arch).to(getattr(torch, dtype))
-    opt = torch.optim.Adam(model.parameters(), lr=1e-4)
+    opt = make_optimizer(model, 1e-4)
     with_c2 = not model.c2_by_construction
+    kw = dict(lam=0.5, w_ub=10.0, margin=0.1)
 
-    def step(cond) -> None:
-        loss, _ = training_loss(cond(), lam=0.5, w_ub=10.0, margin=0.1)
+    def step(loss_fn) -> None:
+        loss, _ = loss_fn()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -67,8 +74,12 @@ def bench_train(
         c = cond()
         (c.Q0.square().sum() + c.C1_0.square().sum()).backward()
 
-    fast = _median_time(lambda: step(lambda: conditions(model, s, with_c2=with_c2)), repeats)
-    slow = _median_time(lambda: step(lambda: reference_conditions(model, s, p, with_c2=with_c2)), baseline_repeats)
+    loss_fn = model_loss_compiled if compile else model_loss
+    t = time.perf_counter()
+    step(lambda: loss_fn(model, s, **kw))  # builds the compiled loss
+    build_s = time.perf_counter() - t
+    fast = _median_time(lambda: step(lambda: loss_fn(model, s, **kw)), repeats)
+    slow = _median_time(lambda: step(lambda: training_loss(reference_conditions(model, s, p, with_c2=with_c2), **kw)), baseline_repeats)
     fast_j = _median_time(lambda: jacobians_only(lambda: conditions(model, s, with_c2=with_c2)), repeats)
     slow_j = _median_time(lambda: jacobians_only(lambda: reference_conditions(model, s, p, with_c2=with_c2)), baseline_repeats)
     return {
@@ -78,6 +89,8 @@ def bench_train(
         # the matrices alone, forward and backward: what the vectorised Jacobians replace
         "conditions_speedup": slow_j / fast_j,
         "dynamics_terms_once_s": terms_s,
+        "train_compiled": compile,
+        "train_compile_s": build_s,
         "batch": batch,
         "dtype": dtype,
         "threads": torch.get_num_threads(),

@@ -31,7 +31,8 @@ def controller_jacobian(model: CCMModel, x: torch.Tensor, x_ref: torch.Tensor) -
     With s = K1(z) e, t = tanh(s), p = K2(z) t and u = f_b tanh(a p):
     dp/dx = K2 diag(1 - t^2) (K1 + d(K1 e)/dz_x) + d(K2 t)/dz_x, where only the first 15 entries
     of z = [x[3:], x*[3:]] move with x. Contracting the last layers with e (and t) before the
-    input Jacobian keeps the cost at one extra forward pass instead of 15.
+    input Jacobian keeps the cost at one extra forward pass instead of 15, and applying
+    K2 diag(1 - t^2) before the first layer's Jacobian works on 9 rows instead of 54.
     """
     z = torch.cat([x[:, NET_INPUT], x_ref[:, NET_INPUT]], -1)
     e = x - x_ref
@@ -43,15 +44,17 @@ def controller_jacobian(model: CCMModel, x: torch.Tensor, x_ref: torch.Tensor) -
     s = (K1 @ e.unsqueeze(-1)).squeeze(-1)
     t = torch.tanh(s)
     p = (K2 @ t.unsqueeze(-1)).squeeze(-1)
-    # d(K1 e)/dh1 = sum_j W2[(i, j), :] e_j: (B, 54, 128)
+    K2t = K2 * (1 - t * t).unsqueeze(-2)  # (B, 9, 54) = K2 diag(1 - t^2)
+    # d(K1 e)/dh1 = sum_j W2[(i, j), :] e_j: (B, 54, 128), and d(K2 t)/dh2 likewise: (B, 9, 128)
     W2a = n1[2].weight.unflatten(0, K1.shape[1:])  # (54, 18, 128)
     E1 = (e @ W2a.permute(1, 0, 2).flatten(1)).unflatten(-1, (K1.shape[1], -1))
-    ds_dz = E1 @ ((1 - h1 * h1).unsqueeze(-1) * n1[0].weight[:, :N_NET_IN])  # (B, 54, 15)
     W2b = n2[2].weight.unflatten(0, K2.shape[1:])  # (9, 54, 128)
     E2 = (t @ W2b.permute(1, 0, 2).flatten(1)).unflatten(-1, (K2.shape[1], -1))
-    dp_dz = E2 @ ((1 - h2 * h2).unsqueeze(-1) * n2[0].weight[:, :N_NET_IN])  # (B, 9, 15)
-    ds_dx = K1 + torch.nn.functional.pad(ds_dz, (NET_INPUT.start, 0))
-    dp_dx = K2 @ ((1 - t * t).unsqueeze(-1) * ds_dx) + torch.nn.functional.pad(dp_dz, (NET_INPUT.start, 0))
+    # through the first layers (the hidden scaling on the activations, so each is one GEMM
+    # with the shared weight): (B, 9, 15)
+    dp_dz = ((K2t @ E1) * (1 - h1 * h1).unsqueeze(-2)) @ n1[0].weight[:, :N_NET_IN]
+    dp_dz = dp_dz + (E2 * (1 - h2 * h2).unsqueeze(-2)) @ n2[0].weight[:, :N_NET_IN]
+    dp_dx = K2t @ K1 + torch.nn.functional.pad(dp_dz, (NET_INPUT.start, 0))
     th = torch.tanh(model.a * p)
     u_fb = model.f_b * th
     K = (model.f_b * model.a) * (1 - th * th).unsqueeze(-1) * dp_dx

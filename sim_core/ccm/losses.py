@@ -115,17 +115,40 @@ def active_samples(
         )
 
 
-def batch_loss(
+def model_loss(
     model: CCMModel, s: Samples, *, lam: float, w_ub: float, margin: float, c2_weight: float = 1.0
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """``training_loss(conditions(model, s))``, with C2 when the metric does not build it in."""
+    c = conditions(model, s, with_c2=not model.c2_by_construction)
+    return training_loss(c, lam=lam, w_ub=w_ub, margin=margin, c2_weight=c2_weight)
+
+
+# Fusing the elementwise work around the GEMMs, forward and backward, takes ~25 % off a step
+# (``slungsim bench``). Shapes are automatic-dynamic: the first batch size gets a static graph,
+# the varying active subsets of ``batch_loss`` one dynamic graph.
+model_loss_compiled = torch.compile(model_loss)
+
+
+def batch_loss(
+    model: CCMModel,
+    s: Samples,
+    *,
+    lam: float,
+    w_ub: float,
+    margin: float,
+    c2_weight: float = 1.0,
+    compile: bool = False,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """``training_loss`` of the batch, with the same value and gradient, computed cheaply.
 
     With C2 built into the metric every term is a hinge, so samples that satisfy all conditions
     contribute nothing: a no-grad pass finds the active ones and only those are differentiated.
     Otherwise (the C2 penalty is active everywhere) the whole batch is differentiated.
+    compile: differentiate through ``model_loss_compiled``.
     """
+    loss_fn = model_loss_compiled if compile else model_loss
     if not model.c2_by_construction:
-        return training_loss(conditions(model, s, with_c2=True), lam=lam, w_ub=w_ub, margin=margin, c2_weight=c2_weight)
+        return loss_fn(model, s, lam=lam, w_ub=w_ub, margin=margin, c2_weight=c2_weight)
     with torch.no_grad():
         c = conditions(model, s)
         mu, nu = rates(c)
@@ -139,7 +162,7 @@ def batch_loss(
     if idx.numel() == 0:
         zero = sum(q.sum() for q in model.parameters()) * 0.0  # keeps backward() valid
         return zero, {"contraction": 0.0, "dual1": 0.0, "bound": 0.0, **stats}
-    loss, parts = training_loss(conditions(model, s.index(idx)), lam=lam, w_ub=w_ub, margin=margin)
+    loss, parts = loss_fn(model, s.index(idx), lam=lam, w_ub=w_ub, margin=margin)
     frac = idx.numel() / len(s)
     parts = {k: v * frac for k, v in parts.items() if k not in ("p1", "p2")}
     return loss * frac, {**parts, **stats}
@@ -154,16 +177,17 @@ def eig_hinge(X: torch.Tensor, shift: float, *, prescreen: bool = False) -> tupl
     skip the eigendecomposition (the returned value for those rows is that bound).
     """
     with torch.no_grad():
+        Xr = X
         if prescreen:
             d = X.diagonal(dim1=-2, dim2=-1)
             top = (d + X.abs().sum(-1) - d.abs()).amax(-1)
             rows = (top + shift > 0).nonzero().squeeze(-1)
-        else:
-            rows = torch.arange(X.shape[0], device=X.device)
-        lam, V = torch.linalg.eigh(X[rows])
+            Xr = X[rows]
+        lam, V = torch.linalg.eigh(Xr)
         top = lam[:, -1] if not prescreen else top.index_put((rows,), lam[:, -1])
         mask = lam + shift > 0
-    Xr = X[rows]
+    if prescreen:
+        Xr = X[rows]  # again, outside no_grad, for the gradient
     quad = torch.einsum("bik,bij,bjk->bk", V, Xr, V)
     return ((quad + shift) * mask).sum(), top
 
@@ -183,15 +207,15 @@ def training_loss(
     bound, _ = eig_hinge(c.W, -w_ub, prescreen=True)
     contraction, dual1, bound = contraction / B, dual1 / B, bound / B
     loss = contraction + dual1 + bound
-    parts = {"contraction": contraction.item(), "dual1": dual1.item(), "bound": bound.item()}
+    parts = {"contraction": contraction, "dual1": dual1, "bound": bound}
     if c.C2 is not None:
-        c2 = c.C2.square().sum((-1, -2)).mean(0).sum()
-        loss = loss + c2_weight * c2
-        parts["c2"] = c2.item()
+        parts["c2"] = c.C2.square().sum((-1, -2)).mean(0).sum()
+        loss = loss + c2_weight * parts["c2"]
     with torch.no_grad():
-        parts["p1"] = (mu_top < -2 * lam).double().mean().item()
-        parts["p2"] = (nu_top < -2 * lam).double().mean().item()
-    return loss, parts
+        parts["p1"] = (mu_top < -2 * lam).double().mean()
+        parts["p2"] = (nu_top < -2 * lam).double().mean()
+    # the floats last, so that a compiled loss is one graph up to here
+    return loss, {k: v.item() for k, v in parts.items()}
 
 
 def reference_conditions(model: CCMModel, s: Samples, p: PhysicalParams, *, with_c2: bool = False) -> Conditions:

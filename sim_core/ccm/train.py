@@ -26,7 +26,7 @@ from tqdm import tqdm
 from sim_core.ccm import certify as cert
 from sim_core.ccm.checkpoint import CheckpointError, load_plain, save_checkpoint
 from sim_core.ccm.data import Samples, generator, sample_training
-from sim_core.ccm.losses import batch_loss, conditions, training_loss
+from sim_core.ccm.losses import batch_loss, model_loss
 from sim_core.ccm.model import ARCHS, CCMModel, build_model
 from sim_core.params import PhysicalParams
 
@@ -68,6 +68,7 @@ class TrainConfig(BaseModel):
     dtype: Literal["float32", "float64"] = Field("float32", description="training precision (certification is float64)")
     # One thread: on a shared 2-core machine two OpenMP threads stall each other under load.
     threads: int | None = Field(1, ge=1, le=256, description="torch intra-op threads (null: torch's default)")
+    compile: bool = Field(True, description="torch.compile the loss: ~25 % faster steps after a ~40 s build")
     certify_samples: int = Field(32768, ge=0, le=1_048_576, description="held-out samples in the card (0: skip)")
     certify_horizon_s: float = Field(63.0, gt=0, le=1000, description="span of the references certified")
 
@@ -118,6 +119,11 @@ def code_version() -> str:
         return "unknown"
 
 
+def make_optimizer(model: torch.nn.Module, lr: float) -> torch.optim.Optimizer:
+    """Adam, with the fused kernel (one call for all parameters) where the device has one."""
+    return torch.optim.Adam(model.parameters(), lr=lr, fused=True)
+
+
 def lr_at(cfg: TrainConfig, step: int, total: int) -> float:
     """Linear warm-up, then cosine from lr to lr_final over the remaining steps."""
     if step < cfg.warmup_steps:
@@ -140,13 +146,7 @@ def _validate(model: CCMModel, val: Samples, cfg: TrainConfig) -> dict[str, floa
     with torch.no_grad():
         for i in range(0, len(val), 4096):
             chunk = val.index(slice(i, i + 4096))
-            loss, parts = training_loss(
-                conditions(model, chunk, with_c2=not model.c2_by_construction),
-                lam=cfg.lam,
-                w_ub=cfg.w_ub,
-                margin=cfg.margin,
-                c2_weight=cfg.c2_weight,
-            )
+            loss, parts = model_loss(model, chunk, lam=cfg.lam, w_ub=cfg.w_ub, margin=cfg.margin, c2_weight=cfg.c2_weight)
             for k, v in {"loss": loss.item(), **parts}.items():
                 sums[k] = sums.get(k, 0.0) + v * len(chunk)
     return {k: v / len(val) for k, v in sums.items()}
@@ -190,7 +190,7 @@ def train(
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.arch, f_b=cfg.f_b, a=cfg.a, w_lb=cfg.w_lb).to(dtype)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    opt = make_optimizer(model, cfg.lr)
     start_epoch, wall_prev, history = 0, 0.0, []
     best: dict[str, Any] = {"epoch": -1, "p1": -1.0, "loss": math.inf, "state": None}
     sp = state_path(out)
@@ -227,7 +227,8 @@ def train(
                 g["lr"] = lr_at(cfg, step, total)
             idx = perm[k * cfg.batch : (k + 1) * cfg.batch].to(device)
             loss, parts = batch_loss(
-                model, train_set.index(idx), lam=cfg.lam, w_ub=cfg.w_ub, margin=cfg.margin, c2_weight=cfg.c2_weight
+                model, train_set.index(idx), lam=cfg.lam, w_ub=cfg.w_ub, margin=cfg.margin, c2_weight=cfg.c2_weight,
+                compile=cfg.compile,
             )
             if not math.isfinite(loss.item()):
                 bad = ", ".join(k2 for k2, v in parts.items() if not math.isfinite(v)) or "loss"
