@@ -55,10 +55,9 @@ def _hstack(blocks: torch.Tensor) -> torch.Tensor:
 def _blockdiag(blocks: torch.Tensor) -> torch.Tensor:
     """(B, 3, a, b) per-drone blocks -> (B, 3a, 3b) block diagonal."""
     B, n, a, b = blocks.shape
-    out = blocks.new_zeros(B, n, a, n, b)
-    idx = torch.arange(n, device=blocks.device)
-    out[:, idx, :, idx, :] = blocks.transpose(0, 1)
-    return out.reshape(B, n * a, n * b)
+    # a product with the identity, not an indexed write, so that it also works under vmap
+    eye = torch.eye(n, dtype=blocks.dtype, device=blocks.device).view(1, n, 1, n, 1)
+    return (blocks.unsqueeze(3) * eye).reshape(B, n * a, n * b)
 
 
 def system_matrices(x: torch.Tensor, p: PhysicalParams) -> dict[str, torch.Tensor]:
@@ -86,8 +85,7 @@ def system_matrices(x: torch.Tensor, p: PhysicalParams) -> dict[str, torch.Tenso
     H_delta = torch.cat(
         [torch.cat([eye3, eye3.repeat(1, 1, 3)], -1), torch.cat([x.new_zeros(Bs, 6, 3), BjT], -1)], -2
     )
-    f_gp = x.new_zeros(Bs, 9)
-    f_gp[:, 2] = -p.m_p * p.g
+    f_gp = x.new_tensor([0.0, 0.0, -p.m_p * p.g] + [0.0] * 6).expand(Bs, 9)
     return {"M": M, "C": C, "H": H, "H_delta": H_delta, "f_gp": f_gp}
 
 

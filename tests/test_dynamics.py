@@ -137,3 +137,21 @@ def test_drone_kinematics_consistent(n):
     xd = dynamics.xdot(x, torch.zeros(n, 9, dtype=torch.float64), torch.zeros(n, 12, dtype=torch.float64), P)
     v_fd = (dynamics.drone_positions(x + 1e-6 * xd, P) - dynamics.drone_positions(x - 1e-6 * xd, P)) / 2e-6
     assert (v_fd - dynamics.drone_velocities(x, P)).abs().max() < 1e-7
+
+
+def test_control_affine_works_under_vmap_and_jacrev():
+    """Others check our certificate with torch.func: the model terms must batch like the loop."""
+    from sim_core.ccm.data import generator, sample_training
+    from sim_core.ccm.jacobians import loop_jacobian
+
+    p = PhysicalParams()
+    x, _, _ = sample_training(4, generator("validate", 11), p)
+
+    def one(xi):
+        f, G, Gd = dynamics.control_affine(xi.unsqueeze(0), p)
+        return f[0], G[0], Gd[0]
+
+    for batched, mapped in zip(dynamics.control_affine(x, p), torch.func.vmap(one)(x)):
+        torch.testing.assert_close(mapped, batched, rtol=0, atol=1e-12)
+    J = torch.func.vmap(torch.func.jacrev(lambda xi: one(xi)[0]))(x)
+    torch.testing.assert_close(J, loop_jacobian(lambda xx: dynamics.control_affine(xx, p)[0], x), rtol=1e-9, atol=1e-9)
