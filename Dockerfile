@@ -1,6 +1,7 @@
 # The README's steps, in a container: ./dev setup, then ./dev run.
 FROM python:3.11-slim
-RUN apt-get update && apt-get install -y --no-install-recommends git && rm -rf /var/lib/apt/lists/*
+# g++: torch.compile builds the service's step in C++ (without it, serve warns and flies eagerly)
+RUN apt-get update && apt-get install -y --no-install-recommends git g++ && rm -rf /var/lib/apt/lists/*
 WORKDIR /app
 COPY . .
 # PyPI's plain torch==2.13.0 is a multi-GB CUDA build; the CPU wheel lives on PyTorch's index

@@ -49,6 +49,20 @@ def _check_free(host: str, port: int) -> None:
         _bind(host, port).close()
 
 
+def _compiled_loop(params, model, trajectory: str, warnings: list[str]) -> ClosedLoop | None:
+    """A loop whose compiled step is built now, not in the first real-time period; None (and a
+    warning) where torch.compile cannot build here, e.g. a machine without a C++ compiler."""
+    try:
+        loop = ClosedLoop(params, model, trajectory=trajectory, compile=True)
+        loop.step()
+        loop.reset()
+        return loop
+    except Exception as e:  # noqa: BLE001 - any build failure: fly the eager step instead
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0][:200]
+        warnings.append(f"compiled step unavailable ({type(e).__name__}: {first}); flying the eager step (~5 ms a step)")
+        return None
+
+
 class Service:
     """One simulation served over REST (api_port) and viser (viser_port); 0 picks free ports."""
 
@@ -73,10 +87,8 @@ class Service:
                 warnings.append(fallback)
         params = make_preset(preset)
         model, info = ckpt.load_named(models_dir, checkpoint)
-        loop = ClosedLoop(params, model, trajectory=trajectory, compile=compile)
-        if compile:  # build the compiled step now, not in the first real-time period
-            loop.step()
-            loop.reset()
+        loop = _compiled_loop(params, model, trajectory, warnings) if compile else None
+        loop = loop or ClosedLoop(params, model, trajectory=trajectory)
         self.runner = Runner(loop, checkpoint=info, speed=speed, warnings=tuple(warnings))
         self._api_port, self._viser_port = api_port, viser_port
         self.viser: viser.ViserServer | None = None
@@ -149,7 +161,7 @@ def serve(
     checkpoint: str | None = None,
     trajectory: str = "figure8",
     preset: str = "paper",
-    compile: bool = False,
+    compile: bool = True,
 ) -> int:
     """Run the service until SIGINT/SIGTERM; exit code 0 on a clean stop, 2 when it cannot start."""
     stop = threading.Event()
@@ -160,6 +172,18 @@ def serve(
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    try:  # fail fast on a busy port, before a long build (start() binds them for real)
+        for port in (api_port, viser_port):
+            _check_free(host, port)
+    except OSError as e:
+        print(f"slungsim serve: {e}", file=sys.stderr)
+        return 2
+    if compile:
+        print(
+            "slungsim: building the compiled step (about 35 s the first time, a few seconds from the cache;"
+            " --no-compile flies at once)",
+            flush=True,
+        )
     try:
         svc = Service(
             host=host, api_port=api_port, viser_port=viser_port, checkpoint=checkpoint, trajectory=trajectory,

@@ -31,8 +31,13 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--preset", default="paper", choices=PRESET_NAMES)
     p.add_argument(
         "--compile",
-        action="store_true",
-        help="torch.compile the step (about 5x faster a step, fewer missed deadlines; 5-40 s to build at start)",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help=(
+            "torch.compile the step (default): ~0.9 ms a step instead of ~5 ms, so the real-time loop keeps"
+            " its deadlines under load; builds 5-40 s at start, and falls back to the eager step with a"
+            " warning where it cannot build"
+        ),
     )
     p.set_defaults(func=_serve)
 

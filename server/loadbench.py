@@ -112,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--toggle-every", type=float, default=10.0, help="seconds between one client's UDE toggles")
     ap.add_argument("--url", default=None, help="API of a running service (default: start one)")
     ap.add_argument("--checkpoint", default=None, help="checkpoint the started service flies (default: serve's)")
+    ap.add_argument("--no-compile", action="store_true", help="start the service with the eager step")
     ap.add_argument(
         "--nice", type=int, default=10, help="niceness of the load generator itself (the served process keeps its own)"
     )
@@ -121,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
     proc = None
     url = args.url
     if url is None:
-        proc, _, url, _ = spawn_serve(*(["--checkpoint", args.checkpoint] if args.checkpoint else []))
+        serve_args = (["--checkpoint", args.checkpoint] if args.checkpoint else []) + (["--no-compile"] if args.no_compile else [])
+        proc, _, url, _ = spawn_serve(*serve_args, timeout=240)  # the compiled step builds first
         # keep draining its output so a chatty server never blocks on a full pipe
         threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
     # Real clients run elsewhere; on a small machine the generator yields the CPU to the server

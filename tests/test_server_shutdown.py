@@ -22,7 +22,7 @@ def _port(url: str) -> int:
 
 
 def test_sigint_stops_everything_and_frees_both_ports():
-    proc, scene, api, lines = spawn_serve()
+    proc, scene, api, lines = spawn_serve(timeout=240)  # the default: the compiled step, built first
     try:
         assert scene.startswith("http://127.0.0.1:") and api.startswith("http://127.0.0.1:")  # local by default
         t0 = httpx.get(f"{api}/health", timeout=10).json()["t"]
@@ -64,3 +64,18 @@ def test_a_busy_port_is_an_error_not_a_silent_move():
 def test_port_range(flag):
     proc = _run(flag, "70000")
     assert proc.returncode == 2 and "outside 0..65535" in proc.stderr
+
+
+def test_a_failed_compile_falls_back_to_the_eager_step(monkeypatch):
+    import server.app as app
+
+    class NoCompiler(app.ClosedLoop):
+        def __init__(self, *a, compile: bool = False, **kw):
+            if compile:
+                raise RuntimeError("InductorError: no working C++ compiler found")
+            super().__init__(*a, **kw)
+
+    monkeypatch.setattr(app, "ClosedLoop", NoCompiler)
+    svc = app.Service(api_port=0, viser_port=0, compile=True)
+    assert not svc.runner._loop.compiled
+    assert any("compiled step unavailable" in w and "C++ compiler" in w for w in svc.runner.latest.status.warnings)
