@@ -83,6 +83,8 @@ def build_params(args):
     if args.noise_off_at is not None:
         noise = noise.model_copy(update={"off_at": args.noise_off_at})
     upd.update(ude=ude, attitude=att, disturbance=dist.model_copy(update={"noise": noise}))
+    if args.network_dtype is not None:
+        upd["controller"] = p.controller.model_copy(update={"network_dtype": args.network_dtype})
     return p.model_copy(update=upd)
 
 
@@ -236,6 +238,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--x0", metavar="FILE.npy", help="initial state (18,) or (B, 18)")
     sp.add_argument("--batch", type=_bounded(1, 65536, int), default=1, help="scenarios run at once")
     sp.add_argument("--reference", choices=("rk4", "flat"), default="rk4", help="x* by RK4 of k* (SPEC) or exact flat")
+    sp.add_argument(
+        "--network-dtype",
+        choices=("float32", "float64"),
+        help="precision of the flown networks (default: the preset's, float32; the rest of the loop is float64)",
+    )
     sp.add_argument("--out", required=True, metavar="traces.npz")
     sp.add_argument("--csv", metavar="traces.csv")
     sp.add_argument("--plot", metavar="fig.png")

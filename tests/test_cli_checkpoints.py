@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import subprocess
 import sys
 
@@ -84,8 +85,6 @@ def test_simulate_writes_traces_csv_plot_and_summary(tmp_path):
     r = slungsim("simulate", "--trajectory", "circle", "--duration", "0.5", "--checkpoint", AUTHORS, "--out", out,
                  "--csv", tmp_path / "tr.csv", "--plot", tmp_path / "fig.png", "--quiet")
     assert r.returncode == 0, r.stderr
-    import json
-
     summary = json.loads(r.stdout.strip().splitlines()[-1])
     assert {"final_error_m", "max_error_m", "rms_error_m", "steps_per_s"} <= summary.keys()
     d = np.load(out)
@@ -107,6 +106,11 @@ def test_simulate_batch_has_leading_dimension(tmp_path):
     d = np.load(tmp_path / "b.npz")
     assert d["x"].shape == (3, 20, 18) and d["ude_T_err"].shape == (3, 20)
     assert not np.allclose(d["x"][0], d["x"][1])
+    assert json.loads(str(d["meta"]))["controller"]["network_dtype"] == "float32"  # the preset's
+    r = slungsim("simulate", "--trajectory", "hover", "--duration", "0.2", "--network-dtype", "float64",
+                 "--out", tmp_path / "c.npz", "--quiet", "--checkpoint", AUTHORS)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(str(np.load(tmp_path / "c.npz")["meta"]))["controller"]["network_dtype"] == "float64"
 
 
 @pytest.mark.parametrize(
@@ -120,6 +124,7 @@ def test_simulate_batch_has_leading_dimension(tmp_path):
         (["simulate", "--out", "o.npz", "--checkpoint", PICKLED], "execute pickled code"),
         (["simulate", "--out", "o.npz", "--checkpoint", SHARED / "reference" / "dynamics_samples.npz"], "unreadable"),
         (["simulate", "--out", "o.npz", "--checkpoint", "/nonexistent.pt"], "no such"),
+        (["simulate", "--out", "o.npz", "--network-dtype", "half"], "invalid choice"),
         (["frobnicate"], "invalid choice"),
     ],
 )
