@@ -290,7 +290,8 @@ def traces_json(data: dict[str, np.ndarray]) -> bytes:
 def traces_csv(data: dict[str, np.ndarray], names: list[str]) -> str:
     cols, header = [data["t"][:, None]], ["t"]
     for n in names:
-        v = data[n].reshape(len(data["t"]), -1)
+        # the width from the signal's shape, not -1: a window with no rows yet must still reshape
+        v = data[n].reshape(len(data["t"]), int(np.prod(data[n].shape[1:], dtype=int)))
         cols.append(v)
         header += [n] if data[n].ndim == 1 else [f"{n}_{i}" for i in range(v.shape[1])]
     buf = io.StringIO()

@@ -318,6 +318,9 @@ def test_traces_json_and_csv(fresh, svc):
     rows = np.loadtxt(io.StringIO(csv.text), delimiter=",", skiprows=1, ndmin=2)
     assert csv.text.splitlines()[0] == "t,payload_error_0,payload_error_1,payload_error_2,ude_T_err"
     assert rows.shape[1] == 5 and (np.diff(rows[:, 0]) > 0).all()
+    # a window with no rows (since in the future) is a header, not a 500 (found by the fuzz run)
+    empty = fresh.get("/traces", params={"signals": "payload_error,ude_T_err", "format": "csv", "since": 1e6})
+    assert empty.status_code == 200 and empty.text.strip() == "t,payload_error_0,payload_error_1,payload_error_2,ude_T_err"
 
 
 def test_traces_restart_with_a_reset(fresh):
