@@ -7,7 +7,15 @@ import torch
 
 from sim_core.ccm.data import Samples, generator, sample_envelope, sample_training
 from sim_core.ccm.jacobians import controller_jacobian, dynamics_terms, loop_jacobian
-from sim_core.ccm.losses import batch_loss, conditions, eig_hinge, rates, reference_conditions, training_loss
+from sim_core.ccm.losses import (
+    all_below,
+    batch_loss,
+    conditions,
+    eig_hinge,
+    rates,
+    reference_conditions,
+    training_loss,
+)
 from sim_core.ccm.model import ARCHS, build_model
 from sim_core.dynamics import control_affine
 from sim_core.params import PhysicalParams
@@ -115,6 +123,15 @@ def test_active_set_loss_equals_full_batch():
         torch.testing.assert_close(loss, l2, rtol=1e-10, atol=1e-12)
         torch.testing.assert_close(grad, g2, rtol=1e-8, atol=1e-10)
         assert parts["p1"] == p2["p1"] and parts["p2"] == p2["p2"]
+
+
+def test_all_below_agrees_with_the_eigenvalues():
+    g = torch.Generator().manual_seed(8)
+    A = torch.randn(512, 18, 18, generator=g, dtype=torch.float64)
+    X = A + A.mT
+    top = torch.linalg.eigvalsh(X)[:, -1]
+    for level in (float(top.quantile(q)) for q in (0.1, 0.5, 0.9)):  # between two samples
+        assert torch.equal(all_below(X, level), top < level)
 
 
 @pytest.mark.parametrize("prescreen", [False, True])

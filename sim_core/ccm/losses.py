@@ -103,16 +103,35 @@ def rates(c: Conditions) -> tuple[torch.Tensor, torch.Tensor]:
     )
 
 
-def active_samples(
-    c: Conditions, mu: torch.Tensor, nu: torch.Tensor, *, lam: float, w_ub: float, margin: float
-) -> torch.Tensor:
-    """(B,) bool: samples where any hinge of ``training_loss`` is non-zero; mu, nu from ``rates(c)``."""
+def all_below(X: torch.Tensor, level: float) -> torch.Tensor:
+    """(B,) bool: every eigenvalue of the symmetric X (B, n, n) is below ``level``.
+
+    Exactly when level I - X is positive definite, so one Cholesky factorisation answers it,
+    about ten times cheaper than the eigenvalues for these small matrices.
+    """
+    eye = torch.eye(X.shape[-1], dtype=X.dtype, device=X.device)
+    return torch.linalg.cholesky_ex(level * eye - X).info == 0
+
+
+@dataclass
+class Screen:
+    """Which samples a no-grad pass finds with a non-zero hinge of ``training_loss`` (active),
+    and which satisfy the contraction condition (p1) and dual condition 1 (p2) at lam: (B,) bool."""
+
+    active: torch.Tensor
+    p1: torch.Tensor
+    p2: torch.Tensor
+
+
+def screen(c: Conditions, *, lam: float, w_ub: float, margin: float) -> Screen:
+    """The hinges' and conditions' verdicts per sample, by Cholesky tests (``all_below``)."""
     with torch.no_grad():
-        return (
-            (mu[:, -1] + 2 * lam + margin > 0)
-            | (nu[:, -1] + 2 * lam + margin > 0)
-            | (torch.linalg.eigvalsh(c.W)[:, -1] > w_ub)
-        )
+        R = torch.linalg.cholesky(c.W)
+        Xq = _solve_sym(R, c.Q0)
+        Xd = _solve_sym(R[:, Q_BLOCK, Q_BLOCK], c.C1_0)
+        hinge = -(2 * lam + margin)
+        active = ~all_below(Xq, hinge) | ~all_below(Xd, hinge) | ~all_below(c.W, w_ub)
+        return Screen(active, all_below(Xq, -2 * lam), all_below(Xd, -2 * lam))
 
 
 def model_loss(
@@ -150,15 +169,9 @@ def batch_loss(
     if not model.c2_by_construction:
         return loss_fn(model, s, lam=lam, w_ub=w_ub, margin=margin, c2_weight=c2_weight)
     with torch.no_grad():
-        c = conditions(model, s)
-        mu, nu = rates(c)
-        act = active_samples(c, mu, nu, lam=lam, w_ub=w_ub, margin=margin)
-    idx = act.nonzero().squeeze(-1)
-    stats = {
-        "p1": (mu[:, -1] < -2 * lam).double().mean().item(),
-        "p2": (nu[:, -1] < -2 * lam).double().mean().item(),
-        "active": idx.numel() / len(s),
-    }
+        sc = screen(conditions(model, s), lam=lam, w_ub=w_ub, margin=margin)
+    idx = sc.active.nonzero().squeeze(-1)
+    stats = {"p1": sc.p1.double().mean().item(), "p2": sc.p2.double().mean().item(), "active": idx.numel() / len(s)}
     if idx.numel() == 0:
         zero = sum(q.sum() for q in model.parameters()) * 0.0  # keeps backward() valid
         return zero, {"contraction": 0.0, "dual1": 0.0, "bound": 0.0, **stats}
