@@ -59,6 +59,20 @@ def test_train_one_epoch_writes_checkpoint_and_card(tmp_path, capsys):
     assert not train_mod.state_path(out).exists()  # a finished run leaves nothing to resume
 
 
+def test_a_failed_compile_trains_eagerly(tmp_path, capsys, monkeypatch):
+    from sim_core.ccm import losses
+
+    def no_compiler(*a, **kw):
+        raise RuntimeError("InductorError: no working C++ compiler found")
+
+    monkeypatch.setattr(losses, "model_loss_compiled", no_compiler)
+    cfg = _write(tmp_path / "tiny.json", {**TINY, "certify_samples": 0})
+    out = tmp_path / "eager.pt"
+    assert cli.main(["train", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
+    assert "torch.compile failed (RuntimeError: InductorError: no working C++ compiler found); training eagerly" in capsys.readouterr().out
+    assert out.exists()
+
+
 def test_resume_continues_to_the_same_result(tmp_path, monkeypatch):
     cfg = train_mod.TrainConfig(**{**TINY, "epochs": 2, "certify_samples": 0})
     straight = tmp_path / "straight.pt"

@@ -216,6 +216,7 @@ def train(
     steps_per_epoch = math.ceil(cfg.n_train / cfg.batch)
     total = steps_per_epoch * cfg.epochs
 
+    use_compile = cfg.compile
     for epoch in range(start_epoch, cfg.epochs):
         perm = torch.randperm(cfg.n_train, generator=torch.Generator().manual_seed(cfg.seed * 100003 + epoch))
         bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False)
@@ -226,10 +227,17 @@ def train(
             for g in opt.param_groups:
                 g["lr"] = lr_at(cfg, step, total)
             idx = perm[k * cfg.batch : (k + 1) * cfg.batch].to(device)
-            loss, parts = batch_loss(
-                model, train_set.index(idx), lam=cfg.lam, w_ub=cfg.w_ub, margin=cfg.margin, c2_weight=cfg.c2_weight,
-                compile=cfg.compile,
-            )
+            batch = train_set.index(idx)
+            kw = dict(lam=cfg.lam, w_ub=cfg.w_ub, margin=cfg.margin, c2_weight=cfg.c2_weight)
+            try:
+                loss, parts = batch_loss(model, batch, **kw, compile=use_compile)
+            except Exception as e:  # noqa: BLE001 - a build failure (no C++ compiler, no triton...)
+                if not use_compile:
+                    raise
+                use_compile = False
+                first = (str(e).strip().splitlines() or [type(e).__name__])[0][:200]
+                tqdm.write(f"slungsim train: torch.compile failed ({type(e).__name__}: {first}); training eagerly")
+                loss, parts = batch_loss(model, batch, **kw)
             if not math.isfinite(loss.item()):
                 bad = ", ".join(k2 for k2, v in parts.items() if not math.isfinite(v)) or "loss"
                 raise TrainError(f"epoch {epoch + 1}, step {k + 1}: non-finite loss ({bad}); no model written")
