@@ -260,15 +260,16 @@ class ClosedLoop:
 def _compiled(fn):
     """``torch.compile`` for one scenario's step, where per-call overhead is most of the cost.
 
-    - ``cpp_wrapper``: the generated wrapper is C++, not Python; it halves the ~100 small
-      buffer views and kernel calls' cost per step.
+    - ``cpp_wrapper``: the generated wrapper is C++, not Python; the ~300 small buffer
+      allocations and views of a step cost much less from there.
     - Tensor guards only: dynamo otherwise re-checks ~600 facts about the Python objects the
       step reads (every field of the preset, the flown module's structure) on every call.
       Those cannot change under a ``ClosedLoop``: the params are frozen pydantic models, the
       stepper and the flown module live as long as the loop, and ``set_model`` copies weights
       in place (tensor data, not guarded). Shapes, dtypes and strides are still checked, so a
       reset to another batch size recompiles as it should.
-    Measured (``slungsim bench``, 1 thread): 1,275 -> ~2,700 single-scenario steps/s.
+    Measured, one thread: the two options took a step from ~680 us to ~370 us (the kernels
+    themselves take ~20 us).
     """
     options = {"cpp_wrapper": True, "guard_filter_fn": torch.compiler.keep_tensor_guards_unsafe}
     return torch.compile(fn, dynamic=False, options=options)
