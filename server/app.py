@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import argparse
+import inspect
 import signal
 import socket
 import sys
@@ -153,17 +154,14 @@ class Service:
         self.stop()
 
 
-def serve(
-    *,
-    host: str = "127.0.0.1",
-    api_port: int = 8000,
-    viser_port: int = 8080,
-    checkpoint: str | None = None,
-    trajectory: str = "figure8",
-    preset: str = "paper",
-    compile: bool = True,
-) -> int:
-    """Run the service until SIGINT/SIGTERM; exit code 0 on a clean stop, 2 when it cannot start."""
+def serve(*, compile: bool = True, **options) -> int:
+    """Run the service until SIGINT/SIGTERM; exit code 0 on a clean stop, 2 when it cannot start.
+
+    options: ``Service``'s (host, ports, checkpoint, trajectory, preset), its defaults otherwise.
+    """
+    defaults = {k: v.default for k, v in inspect.signature(Service).parameters.items() if v.default is not v.empty}
+    options = {**defaults, **options, "compile": compile}
+    host = options["host"]
     stop = threading.Event()
 
     def on_signal(signum: int, _frame) -> None:
@@ -173,8 +171,8 @@ def serve(
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     try:  # fail fast on a busy port, before a long build (start() binds them for real)
-        for port in (api_port, viser_port):
-            _check_free(host, port)
+        for key in ("api_port", "viser_port"):
+            _check_free(host, options[key])
     except OSError as e:
         print(f"slungsim serve: {e}", file=sys.stderr)
         return 2
@@ -185,10 +183,7 @@ def serve(
             flush=True,
         )
     try:
-        svc = Service(
-            host=host, api_port=api_port, viser_port=viser_port, checkpoint=checkpoint, trajectory=trajectory,
-            preset=preset, compile=compile,
-        )
+        svc = Service(**options)
         svc.start()
     except (OSError, ValueError, LookupError, RuntimeError) as e:  # CheckpointError is a ValueError
         print(f"slungsim serve: {e}", file=sys.stderr)
