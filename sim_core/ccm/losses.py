@@ -143,9 +143,9 @@ def model_loss(
 
 
 # Fusing the elementwise work around the GEMMs, forward and backward, takes ~25 % off a step
-# (``slungsim bench``). Shapes are automatic-dynamic: the first batch size gets a static graph,
-# the varying active subsets of ``batch_loss`` one dynamic graph.
-model_loss_compiled = torch.compile(model_loss)
+# (``slungsim bench``), and the C++ wrapper a few % more. Shapes are automatic-dynamic: the first
+# batch size gets a static graph, the varying active subsets of ``batch_loss`` one dynamic graph.
+model_loss_compiled = torch.compile(model_loss, options={"cpp_wrapper": True})
 
 
 def batch_loss(
