@@ -43,7 +43,9 @@ def add_parsers(subparsers: Any) -> None:
     group = tp.add_argument_group("config fields (override the file)")
     for name, field in TrainConfig.model_fields.items():
         # Values stay strings here; pydantic converts and validates them with the file's.
-        group.add_argument(_flag(name), dest=f"cfg_{name}", metavar="V", default=None, help=field.description)
+        # argparse %-formats help strings, so a literal "%" in a description must be doubled.
+        text = f"{field.description or name} (default {field.default})".replace("%", "%%")
+        group.add_argument(_flag(name), dest=f"cfg_{name}", metavar="V", default=None, help=text)
     tp.set_defaults(func=cmd_train)
 
     cp = subparsers.add_parser(

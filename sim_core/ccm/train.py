@@ -68,7 +68,7 @@ class TrainConfig(BaseModel):
     dtype: Literal["float32", "float64"] = Field("float32", description="training precision (certification is float64)")
     # One thread: on a shared 2-core machine two OpenMP threads stall each other under load.
     threads: int | None = Field(1, ge=1, le=256, description="torch intra-op threads (null: torch's default)")
-    compile: bool = Field(True, description="torch.compile the loss: ~25 % faster steps after a ~40 s build")
+    compile: bool = Field(True, description="torch.compile the loss (a ~30 s build first; eager if the build fails)")
     certify_samples: int = Field(32768, ge=0, le=1_048_576, description="held-out samples in the card (0: skip)")
     certify_horizon_s: float = Field(63.0, gt=0, le=1000, description="span of the references certified")
 
