@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import sys
 import time
@@ -278,6 +279,9 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         import torch
 
+        # inductor logs a warning per graph for every op it runs through its generic fallback
+        # (linalg_solve_triangular under the C++ wrapper): a build note, not something to act on
+        logging.getLogger("torch._inductor.ir").setLevel(logging.ERROR)
         # one scenario is a few hundred tiny ops: extra threads only add contention
         torch.set_num_threads(1 if getattr(args, "batch", 1) < 64 else max(os.cpu_count() or 1, 1))
         return int(args.func(args) or 0)

@@ -65,7 +65,7 @@ def test_a_failed_compile_trains_eagerly(tmp_path, capsys, monkeypatch):
     def no_compiler(*a, **kw):
         raise RuntimeError("InductorError: no working C++ compiler found")
 
-    monkeypatch.setattr(losses, "model_loss_compiled", no_compiler)
+    monkeypatch.setattr(losses, "model_terms_compiled", no_compiler)
     cfg = _write(tmp_path / "tiny.json", {**TINY, "certify_samples": 0})
     out = tmp_path / "eager.pt"
     assert cli.main(["train", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0

@@ -22,27 +22,37 @@ from typing import Callable
 import torch
 
 from sim_core.ccm.data import Samples, generator, sample_training
-from sim_core.ccm.losses import conditions, model_loss, model_loss_compiled, reference_conditions, training_loss
+from sim_core.ccm.losses import conditions, model_loss, reference_conditions, training_loss
 from sim_core.ccm.model import build_model
 from sim_core.ccm.train import TrainConfig, make_optimizer
 from sim_core.params import PhysicalParams
 
 
-def _median_time(fn: Callable[[], None], repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
+def _paired_medians(fast: Callable[[], None], slow: Callable[[], None], repeats: int, baseline_repeats: int) -> tuple[float, float]:
+    """Median seconds of ``fast`` (``repeats`` timings) and ``slow`` (``baseline_repeats``).
+
+    The timings are interleaved, a slow one after each run of fast ones, so that both sides see
+    the same machine: on a shared 2-core machine its speed drifts by tens of % within a minute,
+    which timed back to back would show up in the ratio.
+    """
+    fast(), slow()  # warm-up
+    per_round = -(-repeats // baseline_repeats)
+    tf: list[float] = []
+    ts: list[float] = []
+    for _ in range(baseline_repeats):
+        for fn, out, n in ((fast, tf, per_round), (slow, ts, 1)):
+            for _ in range(n):
+                t = time.perf_counter()
+                fn()
+                out.append(time.perf_counter() - t)
+    return statistics.median(tf), statistics.median(ts)
 
 
 def bench_train(
     batch: int = 256,
     *,
-    repeats: int = 9,
-    baseline_repeats: int = 3,
+    repeats: int = 20,
+    baseline_repeats: int = 5,
     arch: str = "c3m-structured",
     dtype: str = TrainConfig.model_fields["dtype"].default,
     compile: bool = TrainConfig.model_fields["compile"].default,
@@ -50,7 +60,7 @@ def bench_train(
     """Seconds per training step (forward, backward, Adam) for both implementations, and their ratio.
 
     dtype: of model and data for both (default: the trainer's default precision).
-    compile: the trainer's step through ``model_loss_compiled``, as ``slungsim train`` runs it
+    compile: the trainer's step through ``losses.model_terms_compiled``, as ``slungsim train`` runs it
     by default (the baseline stays eager: its loops of ``autograd.grad`` do not compile).
     """
     p = PhysicalParams()
@@ -74,14 +84,21 @@ def bench_train(
         c = cond()
         (c.Q0.square().sum() + c.C1_0.square().sum()).backward()
 
-    loss_fn = model_loss_compiled if compile else model_loss
     t = time.perf_counter()
-    step(lambda: loss_fn(model, s, **kw))  # builds the compiled loss
+    step(lambda: model_loss(model, s, **kw, compile=compile))  # builds the compiled loss
     build_s = time.perf_counter() - t
-    fast = _median_time(lambda: step(lambda: loss_fn(model, s, **kw)), repeats)
-    slow = _median_time(lambda: step(lambda: training_loss(reference_conditions(model, s, p, with_c2=with_c2), **kw)), baseline_repeats)
-    fast_j = _median_time(lambda: jacobians_only(lambda: conditions(model, s, with_c2=with_c2)), repeats)
-    slow_j = _median_time(lambda: jacobians_only(lambda: reference_conditions(model, s, p, with_c2=with_c2)), baseline_repeats)
+    fast, slow = _paired_medians(
+        lambda: step(lambda: model_loss(model, s, **kw, compile=compile)),
+        lambda: step(lambda: training_loss(reference_conditions(model, s, p, with_c2=with_c2), **kw)),
+        repeats,
+        baseline_repeats,
+    )
+    fast_j, slow_j = _paired_medians(
+        lambda: jacobians_only(lambda: conditions(model, s, with_c2=with_c2)),
+        lambda: jacobians_only(lambda: reference_conditions(model, s, p, with_c2=with_c2)),
+        repeats,
+        baseline_repeats,
+    )
     return {
         "train_step_s": fast,
         "train_step_loop_baseline_s": slow,

@@ -134,18 +134,37 @@ def screen(c: Conditions, *, lam: float, w_ub: float, margin: float) -> Screen:
         return Screen(active, all_below(Xq, -2 * lam), all_below(Xd, -2 * lam))
 
 
-def model_loss(
+def _model_terms(
     model: CCMModel, s: Samples, *, lam: float, w_ub: float, margin: float, c2_weight: float = 1.0
-) -> tuple[torch.Tensor, dict[str, float]]:
-    """``training_loss(conditions(model, s))``, with C2 when the metric does not build it in."""
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     c = conditions(model, s, with_c2=not model.c2_by_construction)
-    return training_loss(c, lam=lam, w_ub=w_ub, margin=margin, c2_weight=c2_weight)
+    return loss_terms(c, lam=lam, w_ub=w_ub, margin=margin, c2_weight=c2_weight)
 
 
 # Fusing the elementwise work around the GEMMs, forward and backward, takes ~25 % off a step
 # (``slungsim bench``), and the C++ wrapper a few % more. Shapes are automatic-dynamic: the first
 # batch size gets a static graph, the varying active subsets of ``batch_loss`` one dynamic graph.
-model_loss_compiled = torch.compile(model_loss, options={"cpp_wrapper": True})
+# It returns tensors only: a ``.item()`` inside would be a graph break (and a dynamo warning).
+model_terms_compiled = torch.compile(_model_terms, options={"cpp_wrapper": True})
+
+
+def model_loss(
+    model: CCMModel,
+    s: Samples,
+    *,
+    lam: float,
+    w_ub: float,
+    margin: float,
+    c2_weight: float = 1.0,
+    compile: bool = False,
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """``training_loss(conditions(model, s))``, with C2 when the metric does not build it in.
+
+    compile: through ``model_terms_compiled``.
+    """
+    fn = model_terms_compiled if compile else _model_terms
+    loss, parts = fn(model, s, lam=lam, w_ub=w_ub, margin=margin, c2_weight=c2_weight)
+    return loss, _floats(parts)
 
 
 def batch_loss(
@@ -163,11 +182,10 @@ def batch_loss(
     With C2 built into the metric every term is a hinge, so samples that satisfy all conditions
     contribute nothing: a no-grad pass finds the active ones and only those are differentiated.
     Otherwise (the C2 penalty is active everywhere) the whole batch is differentiated.
-    compile: differentiate through ``model_loss_compiled``.
+    compile: differentiate through ``model_terms_compiled``.
     """
-    loss_fn = model_loss_compiled if compile else model_loss
     if not model.c2_by_construction:
-        return loss_fn(model, s, lam=lam, w_ub=w_ub, margin=margin, c2_weight=c2_weight)
+        return model_loss(model, s, lam=lam, w_ub=w_ub, margin=margin, c2_weight=c2_weight, compile=compile)
     with torch.no_grad():
         sc = screen(conditions(model, s), lam=lam, w_ub=w_ub, margin=margin)
     idx = sc.active.nonzero().squeeze(-1)
@@ -175,7 +193,7 @@ def batch_loss(
     if idx.numel() == 0:
         zero = sum(q.sum() for q in model.parameters()) * 0.0  # keeps backward() valid
         return zero, {"contraction": 0.0, "dual1": 0.0, "bound": 0.0, **stats}
-    loss, parts = loss_fn(model, s.index(idx), lam=lam, w_ub=w_ub, margin=margin)
+    loss, parts = model_loss(model, s.index(idx), lam=lam, w_ub=w_ub, margin=margin, compile=compile)
     frac = idx.numel() / len(s)
     parts = {k: v * frac for k, v in parts.items() if k not in ("p1", "p2")}
     return loss * frac, {**parts, **stats}
@@ -205,12 +223,12 @@ def eig_hinge(X: torch.Tensor, shift: float, *, prescreen: bool = False) -> tupl
     return ((quad + shift) * mask).sum(), top
 
 
-def training_loss(
+def loss_terms(
     c: Conditions, *, lam: float, w_ub: float, margin: float, c2_weight: float = 1.0
-) -> tuple[torch.Tensor, dict[str, float]]:
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Hinges on the eigenvalues (not random directions) plus the C2 residual when present.
 
-    Returns the scalar loss and its parts (detached floats, with the batch's p1 and p2 at lam).
+    Returns the scalar loss and its parts as 0-d tensors (with the batch's p1 and p2 at lam).
     """
     B = c.W.shape[0]
     R = torch.linalg.cholesky(c.W)
@@ -227,8 +245,19 @@ def training_loss(
     with torch.no_grad():
         parts["p1"] = (mu_top < -2 * lam).double().mean()
         parts["p2"] = (nu_top < -2 * lam).double().mean()
-    # the floats last, so that a compiled loss is one graph up to here
-    return loss, {k: v.item() for k, v in parts.items()}
+    return loss, parts
+
+
+def training_loss(
+    c: Conditions, *, lam: float, w_ub: float, margin: float, c2_weight: float = 1.0
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """``loss_terms`` with the parts as floats."""
+    loss, parts = loss_terms(c, lam=lam, w_ub=w_ub, margin=margin, c2_weight=c2_weight)
+    return loss, _floats(parts)
+
+
+def _floats(parts: dict[str, torch.Tensor]) -> dict[str, float]:
+    return {k: v.item() for k, v in parts.items()}
 
 
 def reference_conditions(model: CCMModel, s: Samples, p: PhysicalParams, *, with_c2: bool = False) -> Conditions:
