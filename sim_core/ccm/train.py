@@ -152,15 +152,16 @@ def _validate(model: CCMModel, val: Samples, cfg: TrainConfig) -> dict[str, floa
     return {k: v / len(val) for k, v in sums.items()}
 
 
-def _build(n: int, stream: str, cfg: TrainConfig, p: PhysicalParams, dtype: torch.dtype) -> Samples:
+def _build(n: int, stream: str, cfg: TrainConfig, p: PhysicalParams, dtype: torch.dtype, *, progress: bool) -> Samples:
     # Model terms are computed in float64 and cast chunk by chunk, bounding the peak memory.
     x, x_ref, u_ref = sample_training(n, generator(stream, cfg.seed), p, small_error_fraction=cfg.small_error_fraction)
-    parts = [Samples.build(*(v[i : i + DATA_CHUNK] for v in (x, x_ref, u_ref)), p).to(dtype) for i in range(0, n, DATA_CHUNK)]
+    chunks = tqdm(range(0, n, DATA_CHUNK), desc=f"{stream} set: model Jacobians", unit="chunk", disable=not progress, leave=False)
+    parts = [Samples.build(*(v[i : i + DATA_CHUNK] for v in (x, x_ref, u_ref)), p).to(dtype) for i in chunks]
     return Samples.cat(parts)
 
 
-def _build_data(cfg: TrainConfig, p: PhysicalParams, dtype: torch.dtype) -> tuple[Samples, Samples]:
-    return _build(cfg.n_train, "train", cfg, p, dtype), _build(cfg.n_val, "validate", cfg, p, dtype)
+def _build_data(cfg: TrainConfig, p: PhysicalParams, dtype: torch.dtype, *, progress: bool) -> tuple[Samples, Samples]:
+    return tuple(_build(n, stream, cfg, p, dtype, progress=progress) for n, stream in ((cfg.n_train, "train"), (cfg.n_val, "validate")))
 
 
 def train(
@@ -210,7 +211,7 @@ def train(
     model.to(device)
 
     t0 = time.perf_counter()
-    train_set, val_set = _build_data(cfg, p, dtype)
+    train_set, val_set = _build_data(cfg, p, dtype, progress=progress)
     train_set, val_set = _to_device(train_set, device), _to_device(val_set, device)
     data_s = time.perf_counter() - t0
     steps_per_epoch = math.ceil(cfg.n_train / cfg.batch)
