@@ -45,10 +45,10 @@ class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     arch: Literal[ARCHS] = Field("c3m-structured", description="metric architecture")
-    n_train: int = Field(262144, ge=1, le=4_194_304, description="training samples")
+    n_train: int = Field(524288, ge=1, le=4_194_304, description="training samples")
     n_val: int = Field(8192, ge=1, le=1_048_576, description="validation samples (model selection)")
     batch: int = Field(256, ge=1, le=65536)
-    epochs: int = Field(24, ge=1, le=10000)
+    epochs: int = Field(16, ge=1, le=10000)
     lr: float = Field(1e-3, gt=0, le=1.0, description="initial learning rate (Adam)")
     lr_final: float = Field(5e-5, ge=0, le=1.0, description="learning rate at the last step (cosine decay)")
     warmup_steps: int = Field(100, ge=0, le=1_000_000, description="linear warm-up steps")
@@ -57,7 +57,7 @@ class TrainConfig(BaseModel):
         0.5, ge=0, le=1, description="share of samples with the error box scaled by U(0, 1) (0: the authors' distribution)"
     )
     lam: float = Field(0.5, ge=0, le=10, description="contraction rate lambda")
-    margin: float = Field(0.1, ge=0, le=10, description="hinge margin on the normalised eigenvalues [1/s]")
+    margin: float = Field(0.2, ge=0, le=10, description="hinge margin on the normalised eigenvalues [1/s]")
     w_lb: float = Field(0.1, gt=0, le=10)
     w_ub: float = Field(10.0, gt=0, le=1e3)
     c2_weight: float = Field(1.0, ge=0, le=1e6, description="weight of the C2 residual (unstructured arch)")
