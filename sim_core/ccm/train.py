@@ -45,10 +45,10 @@ class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     arch: Literal[ARCHS] = Field("c3m-structured", description="metric architecture")
-    n_train: int = Field(524288, ge=1, le=4_194_304, description="training samples")
+    n_train: int = Field(786432, ge=1, le=4_194_304, description="training samples")
     n_val: int = Field(8192, ge=1, le=1_048_576, description="validation samples (model selection)")
     batch: int = Field(256, ge=1, le=65536)
-    epochs: int = Field(16, ge=1, le=10000)
+    epochs: int = Field(12, ge=1, le=10000)
     lr: float = Field(1e-3, gt=0, le=1.0, description="initial learning rate (Adam)")
     lr_final: float = Field(5e-5, ge=0, le=1.0, description="learning rate at the last step (cosine decay)")
     warmup_steps: int = Field(100, ge=0, le=1_000_000, description="linear warm-up steps")
