@@ -28,6 +28,12 @@ from sim_core.ccm.train import TrainConfig, make_optimizer
 from sim_core.params import PhysicalParams
 
 
+def _timed(fn: Callable[[], None]) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
 def _paired_medians(fast: Callable[[], None], slow: Callable[[], None], repeats: int, baseline_repeats: int) -> tuple[float, float]:
     """Median seconds of ``fast`` (``repeats`` timings) and ``slow`` (``baseline_repeats``).
 
@@ -35,16 +41,14 @@ def _paired_medians(fast: Callable[[], None], slow: Callable[[], None], repeats:
     the same machine: on a shared 2-core machine its speed drifts by tens of % within a minute,
     which timed back to back would show up in the ratio.
     """
-    fast(), slow()  # warm-up
+    fast()  # warm-up
+    slow()
     per_round = -(-repeats // baseline_repeats)
     tf: list[float] = []
     ts: list[float] = []
     for _ in range(baseline_repeats):
-        for fn, out, n in ((fast, tf, per_round), (slow, ts, 1)):
-            for _ in range(n):
-                t = time.perf_counter()
-                fn()
-                out.append(time.perf_counter() - t)
+        tf += [_timed(fast) for _ in range(per_round)]
+        ts.append(_timed(slow))
     return statistics.median(tf), statistics.median(ts)
 
 

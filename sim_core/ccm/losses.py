@@ -141,9 +141,9 @@ def _model_terms(
     return loss_terms(c, lam=lam, w_ub=w_ub, margin=margin, c2_weight=c2_weight)
 
 
-# Fusing the elementwise work around the GEMMs, forward and backward, takes ~15 % off a full
-# batch-256 step (0.035-0.038 s against 0.042-0.045 s eager, timed back to back; the machine's
-# drift can hide it), the C++ wrapper included. Shapes are automatic-dynamic: the first
+# Fusing the elementwise work around the GEMMs, forward and backward, takes 1-17 % off a full
+# batch-256 step (three back-to-back timings: 0.035 / 0.038 / 0.048 s against 0.042 / 0.045 /
+# 0.048 s eager; the machine's drift moves both), the C++ wrapper included. Shapes are automatic-dynamic: the first
 # batch size gets a static graph, the varying active subsets of ``batch_loss`` one dynamic graph.
 # It returns tensors only: a ``.item()`` inside would be a graph break (and a dynamo warning).
 model_terms_compiled = torch.compile(_model_terms, options={"cpp_wrapper": True})

@@ -68,7 +68,7 @@ class TrainConfig(BaseModel):
     dtype: Literal["float32", "float64"] = Field("float32", description="training precision (certification is float64)")
     # One thread: on a shared 2-core machine two OpenMP threads stall each other under load.
     threads: int | None = Field(1, ge=1, le=256, description="torch intra-op threads (null: torch's default)")
-    compile: bool = Field(True, description="torch.compile the loss (a ~30 s build first; eager if the build fails)")
+    compile: bool = Field(True, description="torch.compile the loss (a ~50 s build cold, seconds from the cache; eager if the build fails)")
     certify_samples: int = Field(32768, ge=0, le=1_048_576, description="held-out samples in the card (0: skip)")
     certify_horizon_s: float = Field(63.0, gt=0, le=1000, description="span of the references certified")
 
@@ -161,7 +161,10 @@ def _build(n: int, stream: str, cfg: TrainConfig, p: PhysicalParams, dtype: torc
 
 
 def _build_data(cfg: TrainConfig, p: PhysicalParams, dtype: torch.dtype, *, progress: bool) -> tuple[Samples, Samples]:
-    return tuple(_build(n, stream, cfg, p, dtype, progress=progress) for n, stream in ((cfg.n_train, "train"), (cfg.n_val, "validate")))
+    return (
+        _build(cfg.n_train, "train", cfg, p, dtype, progress=progress),
+        _build(cfg.n_val, "validate", cfg, p, dtype, progress=progress),
+    )
 
 
 def train(
