@@ -11,10 +11,10 @@ from sim_core.ccm.data import generator, sample_training
 from sim_core.ccm.jacobians import controller_jacobian, loop_jacobian
 from sim_core.params import PhysicalParams
 
-from conftest import SHARED
+from conftest import AUTHORS as _AUTHORS, PICKLED as _PICKLED
 
-AUTHORS = str(SHARED / "reference" / "acc2026_model_best.pth.tar")
-PICKLED = str(SHARED / "reference" / "acc2026_controller_best_pickled_module.pth.tar")
+AUTHORS = str(_AUTHORS)
+PICKLED = str(_PICKLED)
 SOURCES = [AUTHORS] + ([None] if DEFAULT_CHECKPOINT.is_file() else [])
 
 

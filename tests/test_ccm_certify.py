@@ -11,9 +11,9 @@ from sim_core.ccm import DEFAULT_CHECKPOINT, load
 from sim_core.ccm.certify import certify, plot_histogram, public
 from sim_core.ccm.checkpoint import load_checkpoint
 
-from conftest import SHARED
+from conftest import AUTHORS as _AUTHORS
 
-AUTHORS = str(SHARED / "reference" / "acc2026_model_best.pth.tar")
+AUTHORS = str(_AUTHORS)
 
 
 @pytest.mark.parametrize("f_b", [5.0, 3.0])

@@ -16,11 +16,11 @@ from sim_core.ccm import cli, train as train_mod
 from sim_core.ccm.checkpoint import load_checkpoint, save_checkpoint
 from sim_core.ccm.model import build_model
 
-from conftest import SHARED
+from conftest import AUTHORS as _AUTHORS, PICKLED as _PICKLED
 
 ROOT = Path(__file__).resolve().parents[1]
-AUTHORS = str(SHARED / "reference" / "acc2026_model_best.pth.tar")
-PICKLED = str(SHARED / "reference" / "acc2026_controller_best_pickled_module.pth.tar")
+AUTHORS = str(_AUTHORS)
+PICKLED = str(_PICKLED)
 TINY = {
     "n_train": 256,
     "n_val": 64,

@@ -13,10 +13,10 @@ from sim_core.ccm.losses import conditions
 from sim_core.ccm.model import StructuredCCMModel, build_model
 from sim_core.params import PhysicalParams
 
-from conftest import SHARED
+from conftest import AUTHORS as _AUTHORS
 
 P = PhysicalParams()
-AUTHORS = str(SHARED / "reference" / "acc2026_model_best.pth.tar")
+AUTHORS = str(_AUTHORS)
 
 
 def _random_structured(seed: int) -> StructuredCCMModel:

@@ -14,10 +14,8 @@ import torch
 from sim_core.ccm.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from sim_core.ccm.model import CCMModel
 
-from conftest import REPO, SHARED
+from conftest import AUTHORS, DATA, PICKLED, REPO
 
-AUTHORS = SHARED / "reference" / "acc2026_model_best.pth.tar"
-PICKLED = SHARED / "reference" / "acc2026_controller_best_pickled_module.pth.tar"
 
 
 def slungsim(*args, timeout=300):
@@ -28,7 +26,7 @@ def slungsim(*args, timeout=300):
 
 def test_authors_checkpoint_matches_their_samples():
     model, info = load_checkpoint(AUTHORS, f_b=5.0)
-    d = np.load(SHARED / "reference" / "dynamics_samples.npz")
+    d = np.load(DATA / "dynamics_samples.npz")
     u = model.control(torch.tensor(d["x"]), torch.tensor(d["x_ref"]), torch.tensor(d["u_ref"]))
     assert np.abs(u.numpy() - d["u_ccm"]).max() < 1e-6
     assert np.abs(model.metric(torch.tensor(d["x"])).numpy() - d["W"]).max() < 1e-6
@@ -97,7 +95,7 @@ def test_simulate_writes_traces_csv_plot_and_summary(tmp_path):
 
 
 def test_simulate_batch_has_leading_dimension(tmp_path):
-    x0 = np.tile(np.load(SHARED / "reference" / "golden_hover_ude_on.npz")["xinit"], (3, 1))
+    x0 = np.tile(np.load(DATA / "golden_hover_ude_on.npz")["xinit"], (3, 1))
     x0[1, :3] += 0.2
     np.save(tmp_path / "x0.npy", x0)
     r = slungsim("simulate", "--trajectory", "hover", "--duration", "0.2", "--x0", tmp_path / "x0.npy",
@@ -122,7 +120,7 @@ def test_simulate_batch_has_leading_dimension(tmp_path):
         (["simulate", "--out", "o.npz", "--disturbance", "1,2,3"], "12 finite"),
         (["simulate", "--out", "o.npz", "--noise-std", "1", "--noise-uniform", "1"], "not allowed with"),
         (["simulate", "--out", "o.npz", "--checkpoint", PICKLED], "execute pickled code"),
-        (["simulate", "--out", "o.npz", "--checkpoint", SHARED / "reference" / "dynamics_samples.npz"], "unreadable"),
+        (["simulate", "--out", "o.npz", "--checkpoint", DATA / "dynamics_samples.npz"], "unreadable"),
         (["simulate", "--out", "o.npz", "--checkpoint", "/nonexistent.pt"], "no such"),
         (["simulate", "--out", "o.npz", "--network-dtype", "half"], "invalid choice"),
         (["frobnicate"], "invalid choice"),

@@ -11,7 +11,7 @@ from sim_core.integrate import rk4
 from sim_core.params import PhysicalParams
 from sim_core.state import cable_proj, cable_vel, payload_pos, payload_vel
 
-from conftest import SHARED
+from conftest import DATA
 
 P = PhysicalParams()
 
@@ -39,7 +39,7 @@ def test_mass_matrix_symmetric_positive_definite():
 
 
 def test_matches_authors_point_samples():
-    d = np.load(SHARED / "reference" / "dynamics_samples.npz")
+    d = np.load(DATA / "dynamics_samples.npz")
     f, G, Gd = dynamics.control_affine(torch.tensor(d["x"]), P)
     # the authors' g is a float32 9.81, hence 1e-6 rather than 1e-12
     np.testing.assert_allclose(f.numpy(), d["f"], rtol=1e-6, atol=1e-7)

@@ -10,13 +10,12 @@ from sim_core.ccm.checkpoint import load_checkpoint
 from sim_core.closed_loop import ClosedLoop
 from sim_core.params import NoiseParams, preset
 
-from conftest import SHARED
+from conftest import DATA
 
-REF = SHARED / "reference"
 
 
 def run_like_authors(ude_on: bool) -> tuple[dict, dict]:
-    golden = dict(np.load(REF / f"golden_hover_ude_{'on' if ude_on else 'off'}.npz"))
+    golden = dict(np.load(DATA / f"golden_hover_ude_{'on' if ude_on else 'off'}.npz"))
     p = preset("acc2026-code")
     p = p.model_copy(
         update={
@@ -24,7 +23,7 @@ def run_like_authors(ude_on: bool) -> tuple[dict, dict]:
             "disturbance": p.disturbance.model_copy(update={"noise": NoiseParams(kind="none")}),
         }
     )
-    model, _ = load_checkpoint(REF / "acc2026_model_best.pth.tar", f_b=5.0)
+    model, _ = load_checkpoint(DATA / "acc2026_model_best.pth.tar", f_b=5.0)
     cl = ClosedLoop(p, model, trajectory="hover", x0=torch.tensor(golden["xinit"]))
     tr = cl.run(len(golden["t"])).to_npz_dict()
     return tr, golden
@@ -46,6 +45,6 @@ def test_reproduces_authors_hover_traces(ude_on):
         # the estimator's output, from the step its updates start (index 2 in their traces)
         assert np.abs(tr["ude_T_hat"][2:] - g["ude_T_hat"][2:]).max() < 0.01
         assert np.abs(tr["ude_perp_err"][2:].T - g["ude_perp_err"][:, 2:]).max() < 0.01
-    # and the headline numbers of ../shared/reference/README.md follow
+    # and the recording's headline figure, the final error, follows
     err = np.linalg.norm(tr["payload_error"], axis=1)
     assert abs(err[-1] - np.linalg.norm(g["x"][-1, :3] - g["xstar"][-1, :3])) < 2e-3
