@@ -17,6 +17,7 @@ from pathlib import Path
 import uvicorn
 import viser
 
+from sim_core import assets
 from sim_core.closed_loop import ClosedLoop
 from sim_core.params import preset as make_preset
 
@@ -76,10 +77,11 @@ class Service:
         checkpoint: str | None = None,
         trajectory: str = "figure8",
         preset: str = "paper",
-        models_dir: Path = ckpt.MODELS_DIR,
+        models_dir: Path | None = None,
         speed: float = 1.0,
         compile: bool = False,
     ) -> None:
+        models_dir = assets.models_dir() if models_dir is None else models_dir
         self.host, self.models_dir = host, models_dir
         warnings = []
         if checkpoint is None:

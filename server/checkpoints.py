@@ -15,10 +15,12 @@ from sim_core.ccm.model import CCMModel
 
 from server.runner import CheckpointInfo
 
-MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
-DEFAULT_NAME = "ccm_default.pt"
-FALLBACK_NAME = "acc2026_authors.pt"
-SUFFIX = ".pt"
+from sim_core.assets import AUTHORS_CHECKPOINT as FALLBACK_NAME
+from sim_core.assets import CHECKPOINT_SUFFIX as SUFFIX
+from sim_core.assets import DEFAULT_CHECKPOINT as DEFAULT_NAME
+from sim_core.assets import shipped_models_dir
+
+MODELS_DIR = shipped_models_dir()  # the shipped checkpoints (a Service takes assets.models_dir())
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,127}")
 _CARD_MAX_BYTES = 64 * 1024
 

@@ -1,4 +1,4 @@
-"""``serve`` subcommand: ``add_parsers(subparsers)`` registers it (sim_core.cli wires it in)."""
+"""``serve`` subcommand: ``add_parsers(subparsers)`` registers it (``slungsim.cli`` wires it in)."""
 
 from __future__ import annotations
 
@@ -21,11 +21,17 @@ def add_parsers(subparsers) -> None:
         help="fly the closed loop in real time: viser scene + REST API",
         description="One process: the sim flies figure-8 at once, the scene and the API print their URLs.",
     )
-    p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1: loopback only, not reachable from other hosts)")
     p.add_argument("--api-port", type=_port, default=8000, help="REST API port (0: any free one)")
     p.add_argument("--viser-port", type=_port, default=8080, help="viser scene port (0: any free one)")
     p.add_argument(
-        "--checkpoint", default=None, help="file name in models/ (default ccm_default.pt, else acc2026_authors.pt)"
+        "--checkpoint", default=None, help="file name in the models folder (default ccm_default.pt, else acc2026_authors.pt)"
+    )
+    p.add_argument(
+        "--models-dir",
+        metavar="DIR",
+        default=None,
+        help="folder of checkpoints the service lists and loads (default: $SLUNGSIM_MODELS_DIR, else the shipped models)",
     )
     p.add_argument("--trajectory", default="figure8", choices=TRAJECTORIES)
     p.add_argument("--preset", default="paper", choices=PRESET_NAMES)
@@ -45,8 +51,11 @@ def add_parsers(subparsers) -> None:
 def _serve(args: argparse.Namespace) -> int:
     from server.app import serve  # torch, viser and uvicorn load only for this command
 
+    from sim_core.assets import models_dir
+
     return serve(
         host=args.host,
+        models_dir=models_dir(args.models_dir),
         api_port=args.api_port,
         viser_port=args.viser_port,
         checkpoint=args.checkpoint,

@@ -14,6 +14,7 @@ import torch
 import viser
 from viser import uplot
 
+from sim_core.assets import web_assets_dir
 from sim_core.ccm.checkpoint import CheckpointError
 from sim_core.disturbance import WindDisturbance
 from sim_core.reference import OMEGA, TRAJECTORIES, payload_path
@@ -21,7 +22,7 @@ from sim_core.reference import OMEGA, TRAJECTORIES, payload_path
 from server import checkpoints as ckpt
 from server.runner import Conflict, LoopNotRunning, Published, Runner
 
-ASSETS = Path(__file__).resolve().parents[1] / "web_assets"
+ASSETS = web_assets_dir()
 FORCE_SCALE = 0.5  # m of arrow per N: the preset's 0.3-0.6 N read at a glance
 TRAIL_POINTS = 300
 TRAIL_EVERY_S = 0.1  # sim time between trail points

@@ -40,11 +40,14 @@ def wait_until(probe: Callable[[], T | None], *, timeout: float, what: str, ever
         time.sleep(every)
 
 
-def spawn_serve(*args: str, timeout: float = 60.0) -> tuple[subprocess.Popen, str, str, list[str]]:
-    """Start ``python -m server.app`` on free ports; returns (process, scene URL, API URL, banner)."""
+def spawn_serve(
+    *args: str, timeout: float = 60.0, command: tuple[str, ...] = (sys.executable, "-m", "server.app"), cwd: Path = ROOT
+) -> tuple[subprocess.Popen, str, str, list[str]]:
+    """Start ``command`` (``python -m server.app``, or ``slungsim serve``) on free ports; returns
+    (process, scene URL, API URL, banner)."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "server.app", "--api-port", "0", "--viser-port", "0", *args],
-        cwd=ROOT,
+        [*command, "--api-port", "0", "--viser-port", "0", *args],
+        cwd=cwd,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,

@@ -8,15 +8,15 @@ from __future__ import annotations
 
 import os
 import time
-from pathlib import Path
 
 import torch
 
+from sim_core.assets import AUTHORS_CHECKPOINT, shipped_models_dir
 from sim_core.ccm.checkpoint import load_checkpoint
 from sim_core.closed_loop import ClosedLoop
 from sim_core.params import preset
 
-AUTHORS = Path(__file__).resolve().parents[1] / "models" / "acc2026_authors.pt"
+AUTHORS = shipped_models_dir() / AUTHORS_CHECKPOINT
 
 
 def _rate(cl: ClosedLoop, steps: int, warmup: int) -> float:

@@ -1,7 +1,7 @@
-"""``slungsim``: headless simulation, benchmarks, training, certification and the live service.
+"""``simulate``, ``paper`` and ``bench``: the headless subcommands of ``slungsim``.
 
-Every failure the user can cause ends in one line on stderr and a non-zero exit; set
-SLUNGSIM_DEBUG=1 to see a traceback instead.
+``add_parsers(subparsers)`` registers them; ``slungsim.cli`` builds the whole command line.
+Every failure the user can cause ends in one line on stderr and a non-zero exit.
 """
 
 from __future__ import annotations
@@ -16,11 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from sim_core.assets import ENV_MODELS_DIR, checkpoint_path, models_dir
 from sim_core.params import PRESET_NAMES
 from sim_core.reference import TRAJECTORIES
-
-MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
-DEFAULT_CHECKPOINTS = ("ccm_default.pt", "acc2026_authors.pt")
 
 
 class UsageError(Exception):
@@ -32,12 +30,21 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
 
 
-def default_checkpoint() -> Path:
-    """The shipped default: models/ccm_default.pt, else the authors' networks."""
-    for name in DEFAULT_CHECKPOINTS:
-        if (MODELS_DIR / name).is_file():
-            return MODELS_DIR / name
-    raise UsageError(f"no checkpoint in {MODELS_DIR}; pass --checkpoint PATH")
+def add_models_dir_arg(sp: argparse.ArgumentParser) -> None:
+    """``--models-dir``: where bare checkpoint names are looked up."""
+    sp.add_argument(
+        "--models-dir",
+        metavar="DIR",
+        help=f"folder of checkpoints for bare names (default: ${ENV_MODELS_DIR}, else the shipped models)",
+    )
+
+
+def resolve_checkpoint(args) -> Path:
+    """The checkpoint file that --checkpoint (a path, or a bare name in the models folder) means."""
+    try:
+        return checkpoint_path(getattr(args, "checkpoint", None), models_dir(getattr(args, "models_dir", None)))
+    except (FileNotFoundError, NotADirectoryError) as e:
+        raise UsageError(str(e)) from None
 
 
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
@@ -89,11 +96,10 @@ def build_params(args):
     return p.model_copy(update=upd)
 
 
-def _load_model(path: str | None):
+def _load_model(args):
     from sim_core.ccm.checkpoint import load_checkpoint
 
-    model, info = load_checkpoint(path or default_checkpoint())
-    return model, info
+    return load_checkpoint(resolve_checkpoint(args))
 
 
 def _load_x0(path: str | None):
@@ -125,20 +131,18 @@ def summarize(tr: dict, steps_per_s: float, alive, reasons) -> dict:
 
 
 def cmd_simulate(args) -> int:
-    from sim_core.closed_loop import ClosedLoop
+    from sim_core.run import simulate
     from sim_core.traces import SIGNALS
 
     params = build_params(args)
-    model, _ = _load_model(args.checkpoint)
+    model, _ = _load_model(args)
     x0 = _load_x0(args.x0)
-    n = int(round(args.duration / args.dt))
-    cl = ClosedLoop(
-        params, model, trajectory=args.trajectory, batch=args.batch if x0 is None or x0.dim() == 1 else x0.shape[0],
-        x0=x0, seed=args.seed, reference_mode=args.reference,
-    )
     t0 = time.perf_counter()
-    traces = cl.run(n, progress=not args.quiet, stop_when_all_dead=False)
-    rate = n / (time.perf_counter() - t0)
+    traces = simulate(
+        args.trajectory, duration=args.duration, params=params, checkpoint=model, batch=args.batch, x0=x0,
+        seed=args.seed, reference=args.reference, progress=not args.quiet,
+    )
+    rate = traces.count / (time.perf_counter() - t0)
     tr = traces.to_npz_dict()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(args.out, **tr, alive=traces.alive.numpy(), meta=json.dumps(params.model_dump()))
@@ -170,20 +174,16 @@ def _write_csv(path: str, tr: dict, signals: dict) -> None:
 
 def cmd_paper(args) -> int:
     """The paper's figure-8 experiment, UDE on and off, with a comparison figure."""
-    from sim_core.closed_loop import ClosedLoop
-    from sim_core.params import preset
     from sim_core.plots import plot_runs
+    from sim_core.run import simulate
 
-    model, info = _load_model(args.checkpoint)
+    model, info = _load_model(args)
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     runs, summary = {}, {"checkpoint": info["name"], "preset": "paper", "trajectory": "figure8"}
     for on in (True, False):
-        p = preset("paper")
-        p = p.model_copy(update={"ude": p.ude.model_copy(update={"enabled": on})})
-        cl = ClosedLoop(p, model, trajectory="figure8", seed=args.seed)
         t0 = time.perf_counter()
-        traces = cl.run(int(round(63.0 / p.dt)), progress=not args.quiet, stop_when_all_dead=False)
+        traces = simulate("figure8", duration=63.0, params="paper", checkpoint=model, ude=on, seed=args.seed, progress=not args.quiet)
         tr = traces.to_npz_dict()
         label = f"UDE {'on' if on else 'off'}"
         runs[label] = tr
@@ -215,14 +215,15 @@ def cmd_bench(args) -> int:
 
 def _add_sim_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--preset", choices=PRESET_NAMES, default="paper", help="parameter preset (default: paper)")
-    sp.add_argument("--checkpoint", metavar="PATH", help="checkpoint file, either format (default: models/ccm_default.pt)")
+    sp.add_argument(
+        "--checkpoint", metavar="PATH|NAME", help="checkpoint file (either format) or a name in the models folder (default: ccm_default.pt)"
+    )
+    add_models_dir_arg(sp)
     sp.add_argument("--seed", type=_bounded(0, 2**31 - 1, int), default=0, help="noise seed")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="slungsim", description=__doc__.splitlines()[0])
-    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
-
+def add_parsers(sub) -> None:
+    """Register ``simulate``, ``paper`` and ``bench`` on an argparse subparsers object."""
     sp = sub.add_parser("simulate", help="run the closed loop headless and write traces", description="Run the closed loop headless; write traces.npz (and CSV, plot) and print a JSON summary.")
     sp.add_argument("--trajectory", choices=TRAJECTORIES, default="figure8")
     sp.add_argument("--duration", type=_bounded(0.01, 3600.0), default=63.0, help="seconds (default 63)")
@@ -238,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--noise-off-at", type=_bounded(0.0, 1e6), metavar="T", help="switch the noise off at T [s]")
     sp.add_argument("--x0", metavar="FILE.npy", help="initial state (18,) or (B, 18)")
     sp.add_argument("--batch", type=_bounded(1, 65536, int), default=1, help="scenarios run at once")
-    sp.add_argument("--reference", choices=("rk4", "flat"), default="rk4", help="x* by RK4 of k* (SPEC) or exact flat")
+    sp.add_argument("--reference", choices=("rk4", "flat"), default="rk4", help="x* by RK4 of the model under k* (as the authors build it) or the exact flat reference")
     sp.add_argument(
         "--network-dtype",
         choices=("float32", "float64"),
@@ -251,7 +252,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_simulate)
 
     pp = sub.add_parser("paper", help="the paper's figure-8 experiment, UDE on vs off", description="Run the paper's figure-8 experiment (63 s, delta_c + 0.3 U(0,1) noise until 31.5 s) with the UDE on and off.")
-    pp.add_argument("--checkpoint", metavar="PATH")
+    pp.add_argument("--checkpoint", metavar="PATH|NAME", help="checkpoint file or name in the models folder (default: ccm_default.pt)")
+    add_models_dir_arg(pp)
     pp.add_argument("--seed", type=_bounded(0, 2**31 - 1, int), default=0)
     pp.add_argument("--out-dir", default="out/paper", metavar="DIR")
     pp.add_argument("--quiet", action="store_true")
@@ -265,42 +267,3 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--no-train", action="store_true", help="skip the trainer benchmark")
     bp.set_defaults(func=cmd_bench)
 
-    for mod in ("sim_core.ccm.cli", "server.cli"):
-        try:
-            __import__(mod, fromlist=["add_parsers"]).add_parsers(sub)
-        except ImportError as e:  # a part of the project not installed here
-            print(f"note: {mod} unavailable ({e})", file=sys.stderr)
-    return ap
-
-
-def main(argv: list[str] | None = None) -> int:
-    debug = bool(os.environ.get("SLUNGSIM_DEBUG"))
-    try:
-        args = build_parser().parse_args(argv)
-        import torch
-
-        # inductor logs a warning per graph for every op it runs through its generic fallback
-        # (linalg_solve_triangular under the C++ wrapper): a build note, not something to act on
-        logging.getLogger("torch._inductor.ir").setLevel(logging.ERROR)
-        # one scenario is a few hundred tiny ops: extra threads only add contention
-        torch.set_num_threads(1 if getattr(args, "batch", 1) < 64 else max(os.cpu_count() or 1, 1))
-        return int(args.func(args) or 0)
-    except UsageError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-    except Exception as e:  # noqa: BLE001 - the CLI's promise is one line, never a traceback
-        if debug:
-            raise
-        from sim_core.ccm.checkpoint import CheckpointError
-
-        kind = "" if isinstance(e, (CheckpointError, ValueError, OSError)) else f"{type(e).__name__}: "
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        print(f"error: {kind}{msg}", file=sys.stderr)
-        return 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -15,11 +15,12 @@ def _first(a: np.ndarray, batched: bool) -> np.ndarray:
     return a[0] if batched else a
 
 
-def plot_runs(runs: dict[str, dict[str, np.ndarray]], path: str | Path, *, title: str = "") -> None:
+def plot_runs(runs: dict[str, dict[str, np.ndarray]], path: str | Path | None = None, *, title: str = ""):
     """Payload path against reference, position error and UDE errors against time.
 
     runs: label -> traces.npz-style dict (t, x, x_ref, payload_error, ude_T_err, ude_perp_err);
-    a batched run shows its first scenario.
+    a batched run shows its first scenario. Written to ``path`` when given (returns None),
+    else the matplotlib Figure is returned.
     """
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.8))
     ax_path, ax_err, ax_ude = axes
@@ -49,5 +50,8 @@ def plot_runs(runs: dict[str, dict[str, np.ndarray]], path: str | Path, *, title
     if title:
         fig.suptitle(title)
     fig.tight_layout()
+    if path is None:
+        return fig
     fig.savefig(path, dpi=110)
     plt.close(fig)
+    return None

@@ -76,6 +76,13 @@ class Traces:
             out[k] = self.data[k][idx]
         return out
 
+    def plot(self, path=None, *, label: str = "run", title: str = ""):
+        """The paper-style figure (path, error, UDE errors) of the first scenario; written to
+        ``path`` when given, else returned as a matplotlib Figure (for a notebook)."""
+        from sim_core.plots import plot_runs
+
+        return plot_runs({label: self.to_npz_dict()}, path, title=title)
+
     def to_npz_dict(self) -> dict[str, np.ndarray]:
         """The traces.npz layout: t (N,), x (N, 18) ... or (B, N, ...) with a batch > 1."""
         a = self.arrays()

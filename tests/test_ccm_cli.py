@@ -45,7 +45,7 @@ def _one_line_error(capsys) -> str:
 
 def test_train_one_epoch_writes_checkpoint_and_card(tmp_path, capsys):
     cfg = _write(tmp_path / "tiny.json", TINY)
-    out = tmp_path / "tiny.pt"
+    out = tmp_path / "new" / "models" / "tiny.pt"  # train creates the folder, as simulate --out does
     assert cli.main(["train", "--config", str(cfg), "--out", str(out), "--quiet", "--seed", "3"]) == 0
     assert "wrote" in capsys.readouterr().out
     model, info = load_checkpoint(out)

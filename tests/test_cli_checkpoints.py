@@ -20,7 +20,7 @@ from conftest import AUTHORS, DATA, PICKLED, REPO
 
 def slungsim(*args, timeout=300):
     return subprocess.run(
-        [sys.executable, "-m", "sim_core.cli", *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=REPO
+        [sys.executable, "-m", "slungsim", *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=REPO
     )
 
 

@@ -7,7 +7,7 @@ import argparse
 
 import pytest
 
-from sim_core.cli import build_parser, main
+from slungsim.cli import build_parser, main
 
 
 def _commands() -> list[str]:

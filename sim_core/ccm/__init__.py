@@ -8,20 +8,29 @@
 from __future__ import annotations
 
 import os
-from pathlib import Path
-
+from sim_core import assets
+from sim_core.assets import shipped_models_dir
 from sim_core.ccm.checkpoint import CheckpointError, load_checkpoint
 from sim_core.ccm.model import CCMModel
 
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "ccm_default.pt"
+DEFAULT_CHECKPOINT = shipped_models_dir() / assets.DEFAULT_CHECKPOINT
 
 
-def load(path: str | os.PathLike | None = None, *, f_b: float | None = None, a: float | None = None) -> CCMModel:
-    """The checkpoint at ``path`` (either format), or the shipped default ``models/ccm_default.pt``.
+def load(
+    path: str | os.PathLike | None = None,
+    *,
+    models_dir: str | os.PathLike | None = None,
+    f_b: float | None = None,
+    a: float | None = None,
+) -> CCMModel:
+    """The checkpoint ``path`` (a file in either format, or a name in the models folder), or the
+    models folder's default, ``ccm_default.pt``.
 
-    f_b, a override the stored control bound and saturation factor. Raises CheckpointError.
+    models_dir: folder for bare names (default: $SLUNGSIM_MODELS_DIR, else the shipped models).
+    f_b, a override the stored control bound and saturation factor.
+    Raises CheckpointError, or FileNotFoundError when nothing matches the name.
     """
-    model, _ = load_checkpoint(DEFAULT_CHECKPOINT if path is None else path, f_b=f_b, a=a)
+    model, _ = load_checkpoint(assets.checkpoint_path(path, assets.models_dir(models_dir)), f_b=f_b, a=a)
     return model
 
 

@@ -37,7 +37,7 @@ def add_parsers(subparsers: Any) -> None:
         description="Train the metric and controller; flags override the JSON config.",
     )
     tp.add_argument("--config", metavar="F.json", help="training config (JSON object of the fields below)")
-    tp.add_argument("--out", required=True, metavar="models/NAME.pt", help="checkpoint to write (card beside it)")
+    tp.add_argument("--out", required=True, metavar="DIR/NAME.pt", help="checkpoint to write, card beside it (DIR is created)")
     tp.add_argument("--resume", action="store_true", help="continue from <out stem>.resume.pt")
     tp.add_argument("--quiet", action="store_true", help="no progress bar")
     group = tp.add_argument_group("config fields (override the file)")
@@ -53,7 +53,10 @@ def add_parsers(subparsers: Any) -> None:
         help="check the contraction conditions of a checkpoint on held-out samples",
         description="Certify a checkpoint (ours or the authors') on fresh samples.",
     )
-    cp.add_argument("checkpoint")
+    cp.add_argument("checkpoint", metavar="CHECKPOINT", help="a checkpoint file, or a name in the models folder")
+    cp.add_argument(
+        "--models-dir", metavar="DIR", help="folder of checkpoints for bare names (default: $SLUNGSIM_MODELS_DIR, else the shipped models)"
+    )
     cp.add_argument("--samples", type=int, default=32768, help="samples per set (default 32768)")
     cp.add_argument("--lambda", dest="lam", type=float, default=0.5, help="contraction rate (default 0.5)")
     cp.add_argument("--f-b", type=float, default=None, help="override the checkpoint's control bound")
@@ -111,6 +114,7 @@ def _format(report: dict[str, Any]) -> str:
 
 
 def cmd_certify(args: argparse.Namespace) -> int:
+    from sim_core.assets import checkpoint_path, models_dir
     from sim_core.ccm import certify as cert
     from sim_core.ccm.checkpoint import CheckpointError, load_checkpoint
 
@@ -121,7 +125,8 @@ def cmd_certify(args: argparse.Namespace) -> int:
     if args.horizon <= 0:
         return _fail("certify", f"--horizon must be positive (got {args.horizon})")
     try:
-        model, info = load_checkpoint(args.checkpoint, f_b=args.f_b, a=args.a)
+        path = checkpoint_path(args.checkpoint, models_dir(args.models_dir))
+        model, info = load_checkpoint(path, f_b=args.f_b, a=args.a)
         report = cert.certify(
             model,
             samples=args.samples,

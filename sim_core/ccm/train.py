@@ -181,8 +181,10 @@ def train(
     """
     p = p or PhysicalParams()
     out = Path(out)
-    if not out.parent.is_dir():
-        raise TrainError(f"{out.parent}: output directory does not exist")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise TrainError(f"{out.parent}: cannot create the output directory ({e.strerror or e})") from None
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     dtype = torch.float32 if cfg.dtype == "float32" else torch.float64
