@@ -1,9 +1,9 @@
 """Samples (x, x*, k*) for training and certification, and the dataset the trainer iterates.
 
-Training distribution (SPEC, the authors' and C3M's sampling): x* uniform in the state box,
+Training distribution (the authors' and C3M's sampling): x* uniform in the state box,
 x = clip(x* + e, box) with e uniform in the error box, k* uniform within +-3 N of hover.
 Operating envelope: x* and k* at uniformly drawn steps of the hover, circle and figure-8
-references, x = x* + e with e in the SPEC's initial-error box.
+references, x = x* + e with e in the initial-error box (+-0.5 m, 0.1 m, 0.2 m/s, 0.05 m/s).
 
 Every draw takes its generator from ``generator(stream, seed)``: the training, validation and
 certification streams never share a sample, whatever seeds they are given.

@@ -292,7 +292,7 @@ def train(
             "n_train": cfg.n_train,
             "n_val": cfg.n_val,
             "distribution": (
-                "authors' training distribution (SPEC), a share small_error_fraction of it with the"
+                "authors' training distribution, a share small_error_fraction of it with the"
                 " error scaled by U(0, 1); streams train/validate"
             ),
             "data_build_s": data_s,
