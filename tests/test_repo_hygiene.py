@@ -120,9 +120,10 @@ def tracked_text_files() -> list[str]:
 
 
 def published(name: str) -> bool:
-    if name == "README.md" or name.startswith("docs/"):
+    """README and every other Markdown file, docs/, the model cards, and sim_core/ and server/."""
+    if name.endswith(".md") or name.startswith("docs/"):
         return True
-    if name.startswith("models/") and name.endswith((".json", ".md")):
+    if name.startswith("models/") and name.endswith(".json"):
         return True
     return name.startswith(("sim_core/", "server/")) and name.endswith(".py")
 
