@@ -1,13 +1,14 @@
 """The paper's figure-8 experiment from Python: UDE on and off, one figure.
 
     python examples/figure8.py                 # 63 s, writes figure8.png
-    python examples/figure8.py --duration 10 --out /tmp/f8.png
+    python examples/figure8.py --duration 10 --out out/f8.png
 
 The paper preset: f_b = 3, a = 0.3, the constant disturbance delta_c plus 0.3 U(0,1) noise
 switched off at 31.5 s, attitude loop on, the shipped default checkpoint.
 """
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -34,5 +35,6 @@ for ude in (True, False):
     print(f"{label}: final payload error {err[-1] * 100:.2f} cm, max {err.max() * 100:.2f} cm")
     runs[label] = tr
 
+Path(args.out).parent.mkdir(parents=True, exist_ok=True)
 plot_runs(runs, args.out, title=f"paper preset, figure-8, {args.duration:g} s")
 print(f"wrote {args.out}")
