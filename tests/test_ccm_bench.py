@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import pytest
+
 from sim_core.ccm.bench import bench_train
 
 
+@pytest.mark.slow
 def test_bench_train_reports_both_timings():
     r = bench_train(batch=4, repeats=1, baseline_repeats=1)
     assert {"train_step_s", "train_step_loop_baseline_s", "train_speedup"} <= set(r)

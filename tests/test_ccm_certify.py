@@ -31,7 +31,7 @@ def test_authors_checkpoint_is_not_contracting(f_b, tmp_path):
     json.dumps(public(rep))  # JSON-ready
 
 
-@pytest.mark.skipif(not DEFAULT_CHECKPOINT.is_file(), reason="no shipped default checkpoint")
+@pytest.mark.slow
 def test_shipped_default_meets_the_thresholds():
     rep = certify(load(), samples=4096, envelope_samples=1536, horizon_s=20.0, seed=11)
     td, env = rep["training_distribution"], rep["envelope"]
@@ -43,7 +43,6 @@ def test_shipped_default_meets_the_thresholds():
     assert env["p1_lam0"] >= 0.97 and env["p1"] >= 0.8 and env["p2"] >= 0.99
 
 
-@pytest.mark.skipif(not DEFAULT_CHECKPOINT.is_file(), reason="no shipped default checkpoint")
 def test_shipped_default_has_a_matching_card():
     import hashlib
 

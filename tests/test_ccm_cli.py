@@ -43,6 +43,7 @@ def _one_line_error(capsys) -> str:
     return err
 
 
+@pytest.mark.slow
 def test_train_one_epoch_writes_checkpoint_and_card(tmp_path, capsys):
     cfg = _write(tmp_path / "tiny.json", TINY)
     out = tmp_path / "new" / "models" / "tiny.pt"  # train creates the folder, as simulate --out does

@@ -97,6 +97,7 @@ def test_envelope_samples_are_near_the_references():
     assert (x_ref[:, 9:12].abs() <= 0.31).all()  # reference speeds of the three paths
 
 
+@pytest.mark.slow
 def test_active_set_loss_equals_full_batch():
     """Differentiating only the samples with an active hinge changes neither value nor gradient,
     eagerly or through the compiled loss the trainer uses by default."""

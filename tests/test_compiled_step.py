@@ -7,6 +7,8 @@ would catch a stale graph after a change that guard filtering let through.
 
 from __future__ import annotations
 
+import pytest
+
 import numpy as np
 import torch
 
@@ -25,6 +27,7 @@ def _states(cl: ClosedLoop) -> torch.Tensor:
     return torch.cat([s.x.flatten(), s.q.flatten(), s.w.flatten(), s.est.delta_T_hat.flatten()])
 
 
+@pytest.mark.slow
 def test_compiled_matches_eager_across_swap_toggle_and_reset():
     authors, _ = load_checkpoint(AUTHORS)
     default, _ = load_checkpoint(DEFAULT)
@@ -58,6 +61,7 @@ def test_compiled_matches_eager_across_swap_toggle_and_reset():
     assert float((fresh.last_record.zeta_nn - comp.last_record.zeta_nn).abs().max()) > 1e-3
 
 
+@pytest.mark.slow
 def test_float32_networks_fly_like_float64():
     model, _ = load_checkpoint(DEFAULT)
     runs = {}

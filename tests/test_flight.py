@@ -1,5 +1,5 @@
 """The shipped default flies the paper's experiment: figure-8 tracking with the UDE, and every one
-of 64 random initial errors from the SPEC's range converging."""
+of 64 random initial errors from the paper's range converging."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from conftest import REPO
 
 DEFAULT = REPO / "models" / "ccm_default.pt"
 CHECKPOINT = os.environ.get("SLUNGSIM_FLIGHT_CHECKPOINT", str(DEFAULT))
-pytestmark = pytest.mark.skipif(not os.path.exists(CHECKPOINT), reason="no shipped default checkpoint")
+pytestmark = pytest.mark.slow
 N = 6300  # 63 s
 
 

@@ -21,6 +21,7 @@ def _port(url: str) -> int:
     return int(url.rsplit(":", 1)[1])
 
 
+@pytest.mark.slow
 def test_sigint_stops_everything_and_frees_both_ports():
     proc, scene, api, lines = spawn_serve(timeout=240)  # the default: the compiled step, built first
     try:
@@ -44,6 +45,7 @@ def test_sigint_stops_everything_and_frees_both_ports():
             sock.listen()
 
 
+@pytest.mark.slow
 def test_bad_arguments_are_refused_with_a_reason():
     proc = _run("--api-port", "0", "--viser-port", "0", "--checkpoint", "../secret")
     assert proc.returncode == 2 and "outside models/" in proc.stderr, proc.stdout + proc.stderr

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 import math
 
 import numpy as np
@@ -51,6 +53,7 @@ def test_compensation_cancels_a_known_disturbance():
     assert (with_d - without).abs().max() < 1e-10
 
 
+@pytest.mark.slow
 def test_ude_errors_converge_under_constant_disturbance():
     model, _ = load_checkpoint(REPO / "models" / "acc2026_authors.pt")
     p = preset("paper")
