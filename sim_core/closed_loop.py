@@ -286,11 +286,26 @@ def domain_reason(x: torch.Tensor, p, t: float) -> str:
     return f"cable {j + 1} reached |r| = {float(r[j]):.3f} m >= l = {p.l} m at t = {t:.2f} s (cable no longer below its drone)"
 
 
+# Below this the allocation's solve amplifies the estimate > 20x per cable; measured on the
+# paper preset, such starts go NaN within a second (the reference's own start has 0.32).
+ALLOCATION_MIN_SV = 0.05
+
+
 def check_initial_state(x: torch.Tensor, p: SimParams) -> None:
-    """Raise ValueError unless x is (B, 18), finite and inside the model's domain."""
+    """Raise ValueError unless x (B, 18) is finite, inside the model's domain (|r_j| < l) and
+    the UDE's force allocation [n_1 n_2 n_3] is well away from singular (cables not coplanar)."""
     if x.dim() != 2 or x.shape[-1] != N_STATE:
         raise ValueError(f"initial state must have shape (18,) or (B, 18), got {tuple(x.shape)}")
     ok = dynamics.in_domain(x, p.physical)
     if not bool(ok.all()):
         b = int((~ok).nonzero()[0])
         raise ValueError(f"initial state {b} is outside the model's domain: {domain_reason(x[b], p.physical, 0.0)}")
+    sv = dynamics.allocation_sv(x, p.physical)
+    bad = sv < ALLOCATION_MIN_SV
+    if bool(bad.any()):
+        b = int(bad.nonzero()[0])
+        raise ValueError(
+            f"initial state {b} has the three cables (nearly) in one plane, e.g. all vertical: the force"
+            f" allocation [n_1 n_2 n_3] is singular (smallest singular value {float(sv[b]):.3g} <"
+            f" {ALLOCATION_MIN_SV}); spread the cables' horizontal offsets x[3:9] as the reference's initial state does"
+        )

@@ -175,6 +175,16 @@ def in_domain(x: torch.Tensor, p: PhysicalParams, margin: float = 1e-6) -> torch
     return torch.isfinite(x).all(-1) & (r2 < (p.l * (1 - margin)) ** 2).all(-1)
 
 
+def allocation_sv(x: torch.Tensor, p: PhysicalParams) -> torch.Tensor:
+    """Smallest singular value of the UDE's allocation [n_1 n_2 n_3] (n_j = l_j / l): (B,).
+
+    0 when the cables are coplanar (e.g. all vertical); 1/sv bounds how much the split of the
+    payload disturbance onto the cables amplifies it.
+    """
+    n = cable_vectors(x, p) / p.l
+    return torch.linalg.svdvals(n.transpose(-1, -2))[..., -1]
+
+
 def total_energy(x: torch.Tensor, p: PhysicalParams) -> torch.Tensor:
     """Kinetic + potential energy of payload and drones, with the drones' weight cancelled: (B,).
 
@@ -186,6 +196,7 @@ def total_energy(x: torch.Tensor, p: PhysicalParams) -> torch.Tensor:
 
 
 __all__ = [
+    "allocation_sv",
     "N_DRONES",
     "b_dot",
     "b_matrices",
