@@ -6,6 +6,8 @@ import io
 import json
 import subprocess
 import sys
+import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -49,9 +51,11 @@ def _bytes_of(obj) -> bytes:
 def test_bad_checkpoints_are_refused_with_reasons(tmp_path):
     good = AUTHORS.read_bytes()
     cases = {
-        "truncated": (good[: len(good) // 2], "unreadable or truncated"),
-        "garbage": (b"not a checkpoint at all" * 10, "unreadable or truncated"),
-        "empty": (b"", "empty"),
+        "truncated": (good[: len(good) // 2], "truncated or damaged zip"),
+        "garbage": (b"not a checkpoint at all" * 10, "not a checkpoint: a text file"),
+        "binary": (b"\x00\x01garbage" * 10, "not a checkpoint: unrecognised binary data"),
+        "empty": (b"", "not a checkpoint: an empty file"),
+        "truncated pickle": (b"\x80\x02}q\x00", "unreadable or truncated"),
         "not a dict": (_bytes_of([1, 2, 3]), "not a checkpoint dict"),
         "unknown keys": (_bytes_of({"weights": torch.zeros(3)}), "neither a slungsim checkpoint"),
     }
@@ -120,7 +124,6 @@ def test_simulate_batch_has_leading_dimension(tmp_path):
         (["simulate", "--out", "o.npz", "--disturbance", "1,2,3"], "12 finite"),
         (["simulate", "--out", "o.npz", "--noise-std", "1", "--noise-uniform", "1"], "not allowed with"),
         (["simulate", "--out", "o.npz", "--checkpoint", PICKLED], "execute pickled code"),
-        (["simulate", "--out", "o.npz", "--checkpoint", DATA / "dynamics_samples.npz"], "unreadable"),
         (["simulate", "--out", "o.npz", "--checkpoint", "/nonexistent.pt"], "no such"),
         (["simulate", "--out", "o.npz", "--network-dtype", "half"], "invalid choice"),
         (["frobnicate"], "invalid choice"),
@@ -132,6 +135,54 @@ def test_bad_input_is_one_line_and_nonzero(args, expect, tmp_path):
     lines = [ln for ln in r.stderr.strip().splitlines() if not ln.startswith("note:")]
     assert len(lines) == 1, r.stderr
     assert expect in lines[0] and "Traceback" not in r.stderr
+
+
+def _not_checkpoints(d) -> dict:
+    """One of each thing a new user might pass as a checkpoint, and what the error must call it."""
+    (d / "notes.txt").write_text("KeyError bait: a small text file\n")
+    (d / "card.json").write_text('{"description": "a model card"}')
+    (d / "empty.pt").write_bytes(b"")
+    (d / "folder").mkdir()
+    with zipfile.ZipFile(d / "other.zip", "w") as z:
+        z.writestr("readme.txt", "hello")
+    (d / "cut.zip").write_bytes(b"PK\x03\x04" + b"\x00" * 64)
+    (d / "image.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\x00" * 64)
+    return {
+        "/etc/passwd": "passwd: not a checkpoint: a text file",
+        d / "notes.txt": "notes.txt: not a checkpoint: a text file",
+        d / "card.json": "card.json: not a checkpoint: a JSON text file",
+        d / "empty.pt": "empty.pt: not a checkpoint: an empty file",
+        d / "folder": "folder: is a directory, not a checkpoint file",
+        d / "other.zip": "other.zip: not a checkpoint: a zip archive without data.pkl (it holds readme.txt)",
+        d / "cut.zip": "cut.zip: not a readable checkpoint: a truncated or damaged zip archive",
+        d / "image.png": "image.png: not a checkpoint: a PNG image",
+        DATA / "dynamics_samples.npz": "dynamics_samples.npz: not a checkpoint: a numpy .npz archive (arrays: x.npy,",
+        "/dev/null": "/dev/null: not a regular file",
+    }
+
+
+def test_non_checkpoints_are_named_by_the_loader(tmp_path):
+    for path, expect in _not_checkpoints(tmp_path).items():
+        if not Path(path).exists():
+            continue
+        with pytest.raises(CheckpointError) as e:
+            load_checkpoint(path)
+        assert expect in str(e.value), (path, str(e.value))
+
+
+def test_non_checkpoints_are_named_by_the_cli(tmp_path):
+    """The same, as a new user sees it: one line from ``simulate --checkpoint``. The cases that
+    printed an IndexError, a KeyError and "no such checkpoint file", and an npz (each run
+    imports torch: ~7 s on 2 cores)."""
+    cases = _not_checkpoints(tmp_path)
+    for path in ("/etc/passwd", tmp_path / "notes.txt", tmp_path / "folder", DATA / "dynamics_samples.npz"):
+        expect = cases[path]
+        if not Path(path).exists():
+            continue
+        r = slungsim("simulate", "--checkpoint", path, "--out", tmp_path / "o.npz", "--quiet")
+        lines = [ln for ln in r.stderr.strip().splitlines() if not ln.startswith("note:")]
+        assert r.returncode == 1 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+        assert lines[0].startswith("error: ") and expect in lines[0], (path, lines[0])
 
 
 def test_bad_x0_files(tmp_path):

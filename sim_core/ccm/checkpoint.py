@@ -41,18 +41,83 @@ def _read_bytes(source: str | os.PathLike | bytes, max_bytes: int) -> tuple[byte
         data, name = bytes(source), "<upload>"
     else:
         path = Path(source)
-        name = path.name
-        if not path.is_file():
+        name = path.name or str(path)
+        if path.is_dir():
+            raise CheckpointError(f"{path}: is a directory, not a checkpoint file")
+        if not path.exists():
             raise CheckpointError(f"{path}: no such checkpoint file")
+        if not path.is_file():
+            raise CheckpointError(f"{path}: not a regular file (a device, a pipe or a socket), not a checkpoint")
         size = path.stat().st_size
         if size > max_bytes:
             raise CheckpointError(f"{name}: {size} bytes is over the {max_bytes}-byte checkpoint limit")
-        data = path.read_bytes()
+        try:
+            data = path.read_bytes()
+        except OSError as e:
+            raise CheckpointError(f"{path}: cannot read it ({e.strerror or type(e).__name__})") from None
     if len(data) > max_bytes:
         raise CheckpointError(f"{name}: {len(data)} bytes is over the {max_bytes}-byte checkpoint limit")
     if not data:
-        raise CheckpointError(f"{name}: empty file")
+        raise CheckpointError(f"{name}: not a checkpoint: an empty file")
+    _sniff(data, name)
     return data, name
+
+
+# Leading bytes of formats people mistake for checkpoints: (magic, what it is).
+_MAGIC = (
+    (b"\x93NUMPY", "a numpy .npy array"),
+    (b"\x89HDF", "an HDF5 file (e.g. a Keras .h5 model)"),
+    (b"\x89PNG", "a PNG image"),
+    (b"\xff\xd8\xff", "a JPEG image"),
+    (b"%PDF", "a PDF document"),
+    (b"\x1f\x8b", "a gzip archive (decompress it first if it holds a checkpoint)"),
+    (b"BZh", "a bzip2 archive"),
+    (b"\xfd7zXZ", "an xz archive"),
+    (b"7z\xbc\xaf", "a 7-zip archive"),
+    (b"\x7fELF", "an executable (ELF)"),
+    (b"\x08\x01\x12", "probably an ONNX model"),
+)
+
+
+def _sniff(data: bytes, name: str) -> None:
+    """Refuse anything that is neither torch's zip format nor a legacy torch pickle, saying what it is.
+
+    torch.save writes a zip whose entries include ``<root>/data.pkl``; older torch wrote a bare
+    pickle, which starts with the PROTO opcode 0x80. Everything else is named, not unpickled.
+    """
+    if data[:4] in (b"PK\x03\x04", b"PK\x05\x06"):
+        try:
+            names = zipfile.ZipFile(io.BytesIO(data)).namelist()
+        except (zipfile.BadZipFile, OSError, ValueError):
+            raise CheckpointError(f"{name}: not a readable checkpoint: a truncated or damaged zip archive") from None
+        if any(n == "data.pkl" or n.endswith("/data.pkl") for n in names):
+            return
+        shown = ", ".join(names[:5]) + (", ..." if len(names) > 5 else "") or "nothing"
+        if names and all(n.endswith(".npy") for n in names):
+            raise CheckpointError(f"{name}: not a checkpoint: a numpy .npz archive (arrays: {shown})")
+        raise CheckpointError(f"{name}: not a checkpoint: a zip archive without data.pkl (it holds {shown})")
+    if data[:1] == b"\x80":
+        return
+    for magic, what in _MAGIC:
+        if data.startswith(magic):
+            raise CheckpointError(f"{name}: not a checkpoint: {what}")
+    if len(data) > 8 and data[8:9] == b"{" and int.from_bytes(data[:8], "little") < len(data):
+        raise CheckpointError(f"{name}: not a checkpoint: a safetensors file (load_checkpoint reads torch.save files)")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        text = None
+    if text is not None and all(c.isprintable() or c in "\t\n\r\f" for c in text):
+        try:
+            json.loads(text)
+            what = "a JSON text file (a model card? the checkpoint is the .pt beside it)"
+        except ValueError:
+            what = "a text file"
+        raise CheckpointError(f"{name}: not a checkpoint: {what}")
+    raise CheckpointError(
+        f"{name}: not a checkpoint: unrecognised binary data (starts with {data[:8].hex(' ')});"
+        " expected a torch.save file"
+    )
 
 
 def _safe_load(data: bytes, name: str) -> Any:
@@ -68,9 +133,9 @@ def _safe_load(data: bytes, name: str) -> Any:
             f"{name}: refused, loading it would execute pickled code (it references {m.group(1)});"
             " save a state_dict instead"
         ) from None
-    except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError, AttributeError, TypeError) as e:
+    except Exception as e:  # noqa: BLE001 - the unpickler fails in many ways on damaged bytes
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise CheckpointError(f"{name}: unreadable or truncated checkpoint ({first[:200]})") from None
+        raise CheckpointError(f"{name}: unreadable or truncated checkpoint ({type(e).__name__}: {first[:200]})") from None
 
 
 def _check_state(sd: Any, expected: dict[str, torch.Tensor], what: str, name: str) -> dict[str, torch.Tensor]:
