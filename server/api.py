@@ -15,16 +15,19 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from fastapi.routing import APIRoute
 from pydantic import ValidationError
 from starlette.datastructures import Headers, UploadFile
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.formparsers import MultiPartException, MultiPartParser
+from starlette.routing import Match
 
 from sim_core.ccm.checkpoint import MAX_CHECKPOINT_BYTES, CheckpointError
 from sim_core.disturbance import ForceDisturbance, WindDisturbance
 from sim_core.traces import SIGNALS
 
 from server import checkpoints as ckpt
-from server.runner import Conflict, LoopNotRunning, Published, Runner
+from server.runner import CheckpointInfo, Conflict, LoopNotRunning, Published, Runner, RunStatus
 from server.schemas import (
     ActiveDisturbance,
     Attitudes,
@@ -32,15 +35,14 @@ from server.schemas import (
     CheckpointList,
     CheckpointLoaded,
     CheckpointLoadRequest,
-    CheckpointOut,
     DisturbanceAdded,
     DisturbanceList,
     DisturbanceRequest,
+    Error,
     Errors,
     Forces,
     Health,
     ResetRequest,
-    RunStatus,
     SpeedRequest,
     StateResponse,
     UdeRequest,
@@ -61,10 +63,21 @@ _CHECKPOINT_BODY = {
                 "type": "object",
                 "properties": {"file": {"type": "string", "format": "binary"}},
                 "required": ["file"],
+                "additionalProperties": False,
             }
         },
     },
 }
+# The signals parameter as a pattern, so the schema says which strings are valid.
+_SIGNAL_NAME = "|".join(SIGNALS)
+_SIGNALS_PATTERN = rf"^\s*({_SIGNAL_NAME})\s*(,\s*({_SIGNAL_NAME})\s*)*$"
+_VALIDATION = {"$ref": "#/components/schemas/HTTPValidationError"}
+# Refusals every route with a body can give before its handler runs, or that command() gives.
+# Added to the routes after they are built, so as content, not as FastAPI's "model".
+_ERROR = {"application/json": {"schema": Error.model_json_schema()}}
+_BAD_BODY = {"description": "the body is not parsable (not UTF-8, not JSON, a broken form)", "content": _ERROR}
+_NOT_RUNNING = {"description": "the sim loop is not running or did not answer", "content": _ERROR}
+_INVALID = {"description": "Validation Error", "content": {"application/json": {"schema": _VALIDATION}}}
 _TRACES_RESPONSES: dict[int | str, dict[str, Any]] = {
     200: {
         "description": "t (strictly increasing) and one array per signal; CSV with format=csv",
@@ -87,10 +100,20 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
     @app.exception_handler(RequestValidationError)
     async def invalid(_request: Request, exc: RequestValidationError) -> JSONResponse:
         # FastAPI's own handler echoes the input, which fails on NaN/inf (no such thing in JSON).
-        return JSONResponse({"detail": _finite(jsonable_encoder(exc.errors()))}, status_code=422)
+        errors = [_friendly(e) for e in jsonable_encoder(exc.errors())]
+        return JSONResponse({"detail": _finite(errors)}, status_code=422)
 
-    def command(fn, *args, **kwargs):
-        """Run a runner command, turning its refusals into 4xx/503."""
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, exc: StarletteHTTPException) -> Response:
+        headers = dict(exc.headers or {})
+        if exc.status_code == 405:
+            # Starlette names only the first route matching the path; a path has one per method.
+            headers["Allow"] = ", ".join(_allowed(app, request))
+        return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=headers)
+
+    def command(fn, *args, loc: tuple[str, ...] = ("body",), **kwargs):
+        """Run a runner command, turning its refusals into 4xx/503 (a ValueError: the request's
+        content at loc, 422 like any other invalid body)."""
         try:
             return fn(*args, **kwargs)
         except Conflict as e:
@@ -98,7 +121,7 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
         except LoopNotRunning as e:
             raise HTTPException(503, str(e)) from None
         except ValueError as e:
-            raise HTTPException(400, str(e)) from None
+            raise RequestValidationError([{"type": "value_error", "loc": loc, "msg": str(e)}]) from None
 
     @app.get("/health", response_model=Health)
     async def health() -> Health:
@@ -112,23 +135,25 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
     @app.post("/pause", response_model=RunStatus)
     def pause() -> RunStatus:
         command(runner.pause)
-        return run_status(runner.latest)
+        return runner.latest.status
 
-    @app.post("/resume", response_model=RunStatus, responses={409: {"description": "the run left its domain"}})
+    @app.post("/resume", response_model=RunStatus, responses={409: {"model": Error, "description": "the run left its domain"}})
     def resume() -> RunStatus:
         command(runner.resume)
-        return run_status(runner.latest)
+        return runner.latest.status
 
     @app.post("/reset", response_model=RunStatus)
     def reset(req: ResetRequest | None = None) -> RunStatus:
+        """Start over at t = 0. An x0 outside the model's domain, or with the cables in one plane
+        (the force allocation is singular there), is refused with 422 and the run is left alone."""
         req = req or ResetRequest()
-        command(runner.reset, trajectory=req.trajectory, seed=req.seed, x0=req.x0)
-        return run_status(runner.latest)
+        command(runner.reset, trajectory=req.trajectory, seed=req.seed, x0=req.x0, loc=("body", "x0"))
+        return runner.latest.status
 
     @app.post("/speed", response_model=RunStatus)
     def speed(req: SpeedRequest) -> RunStatus:
         command(runner.set_speed, req.speed)
-        return run_status(runner.latest)
+        return runner.latest.status
 
     @app.post("/ude/toggle", response_model=UdeResponse)
     def ude_toggle(req: UdeRequest | None = None) -> UdeResponse:
@@ -160,7 +185,10 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
     async def traces(
         since: float | None = Query(None, ge=-1e7, le=1e7, description="only rows with t > since [s]"),
         signals: str = Query(
-            ",".join(DEFAULT_SIGNALS), max_length=1000, description=f"comma-separated: {', '.join(SIGNALS)}"
+            ",".join(DEFAULT_SIGNALS),
+            max_length=1000,
+            pattern=_SIGNALS_PATTERN,
+            description=f"comma-separated: {', '.join(SIGNALS)}",
         ),
         format: Literal["json", "csv"] = Query("json"),
     ) -> Response:
@@ -184,7 +212,7 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
         return CheckpointList(
             checkpoints=entries,
             default=ckpt.default_name(models_dir)[0],
-            active=CheckpointOut(**vars(active)),
+            active=active,
             max_upload_bytes=MAX_CHECKPOINT_BYTES,
         )
 
@@ -192,7 +220,13 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
         "/checkpoints/load",
         response_model=CheckpointLoaded,
         openapi_extra={"requestBody": _CHECKPOINT_BODY},
-        responses={400: {"description": "refused checkpoint"}, 404: {}, 413: {}, 415: {}},
+        responses={
+            400: {"model": Error, "description": "a name that resolves outside models/, or a body that is not parsable"},
+            404: {"model": Error, "description": "no such checkpoint in models/"},
+            413: {"model": Error, "description": "over the size limit"},
+            415: {"model": Error, "description": "neither JSON nor multipart"},
+            422: {**_INVALID, "description": "not a checkpoint, or a refused one (the reason in msg); a bad body"},
+        },
     )
     async def load_checkpoint(request: Request) -> CheckpointLoaded:
         """{"name": ...} loads models/NAME; a multipart upload in field ``file`` loads that file.
@@ -200,35 +234,59 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
         kind = request.headers.get("content-type", "").split(";")[0].strip().lower()
         if kind == "application/json":
             name = parse_name(await read_capped(request, _JSON_BODY_MAX))
-            model, info = await run_in_threadpool(loading, ckpt.load_named, models_dir, name)
+            model, info = await run_in_threadpool(lambda: loading(ckpt.load_named, models_dir, name, field="name"))
         elif kind == "multipart/form-data":
             data, filename = await read_upload(request)
-            model, info = await run_in_threadpool(loading, ckpt.load_upload, data, filename)
+            model, info = await run_in_threadpool(lambda: loading(ckpt.load_upload, data, filename, field="file"))
         else:
             raise HTTPException(415, "send application/json {\"name\": ...} or multipart/form-data with field 'file'")
         await run_in_threadpool(command, runner.set_model, model, info)
-        return CheckpointLoaded(active=CheckpointOut(**vars(info)))
+        return CheckpointLoaded(active=info)
 
+    for route in app.routes:
+        if isinstance(route, APIRoute) and route.methods & {"POST", "DELETE"}:
+            route.responses.setdefault(503, _NOT_RUNNING)
+            if route.body_field is not None or route.path == "/checkpoints/load":
+                route.responses.setdefault(400, _BAD_BODY)
     return app
 
 
 # ----- helpers -----
 
 
-def run_status(p: Published) -> RunStatus:
-    st = p.status
-    fields = {k: v for k, v in vars(st).items() if k not in ("checkpoint", "warnings")}
-    return RunStatus(**fields, checkpoint=CheckpointOut(**vars(st.checkpoint)), warnings=list(st.warnings))
+def _allowed(app: FastAPI, request: Request) -> list[str]:
+    """Every method some route serves at the request's path."""
+    methods: set[str] = set()
+    for route in app.router.routes:
+        match, _ = route.matches({**request.scope, "method": "GET"})
+        if match != Match.NONE and getattr(route, "methods", None):
+            methods |= route.methods
+    return sorted(methods)
+
+
+def _friendly(err: dict) -> dict:
+    """A validation error, with the signals pattern replaced by the names it stands for."""
+    if tuple(err.get("loc", ())) == ("query", "signals") and err.get("type") == "string_pattern_mismatch":
+        unknown = [n.strip() for n in str(err.get("input", "")).split(",") if n.strip() not in SIGNALS]
+        shown = ", ".join(map(repr, unknown))[:300] or "an empty name"
+        err = {**err, "msg": f"unknown signal(s) {shown}; known: {', '.join(SIGNALS)}"}
+        err.pop("ctx", None)
+    return err
+
+
+def _all_finite(s: dict, fields) -> bool:
+    return all(np.isfinite(np.asarray(s[k], dtype=float)).all() for k in fields)
 
 
 def state_response(p: Published) -> StateResponse:
     s = p.snapshot
     forces = errors = None
-    if "zeta_cmd" in s:
+    # A step that went NaN (the run failed on it) has no forces to report: null, not NaN.
+    if "zeta_cmd" in s and _all_finite(s, Forces.model_fields) and _all_finite(s, Errors.model_fields):
         forces = Forces(**{k: s[k] for k in Forces.model_fields})
         errors = Errors(**{k: s[k] for k in Errors.model_fields})
     return StateResponse(
-        **run_status(p).model_dump(),
+        **dict(p.status),
         x=s["x"],
         x_ref=s["x_ref"],
         payload_pos=s["payload_pos"],
@@ -299,8 +357,9 @@ def traces_csv(data: dict[str, np.ndarray], names: list[str]) -> str:
     return buf.getvalue()
 
 
-def loading(fn, *args):
-    """Run a checkpoint loader, turning its refusals into 4xx."""
+def loading(fn, *args, field: str):
+    """Run a checkpoint loader, turning its refusals into 4xx: a file that is no checkpoint is
+    well-formed content that cannot be processed, 422 at the body's field like any invalid body."""
     try:
         return fn(*args)
     except ckpt.BadCheckpointName as e:
@@ -308,14 +367,14 @@ def loading(fn, *args):
     except ckpt.CheckpointNotFound as e:
         raise HTTPException(404, str(e)) from None
     except CheckpointError as e:
-        raise HTTPException(400, str(e)) from None
+        raise RequestValidationError([{"type": "value_error", "loc": ("body", field), "msg": str(e)}]) from None
 
 
 def parse_name(body: bytes) -> str:
     try:
         return CheckpointLoadRequest.model_validate_json(body).name
     except ValidationError as e:
-        raise HTTPException(422, e.errors(include_url=False, include_context=False, include_input=False)) from None
+        raise RequestValidationError(e.errors(include_url=False, include_context=False, include_input=False)) from None
 
 
 async def read_capped(request: Request, limit: int) -> bytes:
@@ -344,7 +403,12 @@ async def read_upload(request: Request) -> tuple[bytes, str | None]:
         raise HTTPException(400, f"bad multipart body: {e.message}") from None
     part = form.get("file")
     if not isinstance(part, UploadFile):
-        raise HTTPException(422, "multipart upload needs the checkpoint file in field 'file'")
+        msg = "multipart upload needs the checkpoint file in field 'file'"
+        raise RequestValidationError([{"type": "missing", "loc": ("body", "file"), "msg": msg}])
+    extra = sorted(k for k in form.keys() if k != "file")
+    if extra:  # the schema says additionalProperties: false; ignoring them would break that
+        msg = f"unexpected form field(s) {', '.join(map(repr, extra))[:200]}; send only field 'file'"
+        raise RequestValidationError([{"type": "extra_forbidden", "loc": ("body", extra[0]), "msg": msg}])
     data = await part.read()
     if len(data) > MAX_CHECKPOINT_BYTES:
         raise HTTPException(413, f"{len(data)} bytes is over the {MAX_CHECKPOINT_BYTES}-byte checkpoint limit")

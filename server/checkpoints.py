@@ -100,9 +100,10 @@ def load_upload(data: bytes, filename: str | None) -> tuple[CCMModel, Checkpoint
 
 def _load(source: Path | bytes, shown: str):
     """load_checkpoint, with every failure on untrusted bytes turned into a CheckpointError."""
+    shown = shown if shown.isprintable() else repr(shown)  # a name with control characters stays one line
     try:
         return load_checkpoint(source, max_bytes=MAX_CHECKPOINT_BYTES)
     except CheckpointError as e:  # name the file the user sent, not sim_core's "<upload>"
-        raise CheckpointError(str(e).replace("<upload>", repr(shown), 1)) from None
-    except Exception as e:  # the unpickler can fail in ways load_checkpoint does not catch
-        raise CheckpointError(f"{shown!r}: unreadable checkpoint ({type(e).__name__}: {str(e)[:200]})") from None
+        raise CheckpointError(str(e).replace("<upload>", shown, 1)) from None
+    except Exception as e:  # noqa: BLE001 - whatever load_checkpoint lets through is still a refusal
+        raise CheckpointError(f"{shown}: unreadable checkpoint ({type(e).__name__}: {str(e)[:200]})") from None

@@ -13,10 +13,11 @@ import threading
 import time
 from concurrent.futures import Future
 from dataclasses import dataclass, field
-from typing import Any, Callable, TypeVar
+from typing import Any, Callable, Literal, TypeVar
 
 import numpy as np
 import torch
+from pydantic import BaseModel, ConfigDict, Field
 
 from sim_core.ccm.model import CCMModel
 from sim_core.closed_loop import ClosedLoop
@@ -30,6 +31,8 @@ TRACE_CAPACITY = 60_000  # 10 min at 100 Hz
 SPEED_RANGE = (0.1, 10.0)
 RTF_WINDOW_S = 2.0
 COMMAND_TIMEOUT_S = 5.0
+RunState = Literal["running", "paused", "out-of-domain", "failed", "stopped"]
+
 class LoopNotRunning(RuntimeError):
     """The sim thread is not there to apply a command."""
 
@@ -38,34 +41,39 @@ class Conflict(RuntimeError):
     """A command that the run's current state forbids (e.g. resuming a run that left its domain)."""
 
 
-@dataclass(frozen=True)
-class CheckpointInfo:
+class CheckpointInfo(BaseModel):
+    """The flown checkpoint, as the runner records it and the API reports it."""
+
+    model_config = ConfigDict(frozen=True)
+
     name: str
     sha256: str
     format: str
-    source: str  # 'models/' or 'upload'
+    source: Literal["models/", "upload"]
 
 
-@dataclass(frozen=True)
-class Status:
-    """What the loop is doing, for the API and the scene's status line."""
+class RunStatus(BaseModel):
+    """What the loop is doing, for the API (its response as is) and the scene's status line."""
 
-    state: str  # 'running' | 'paused' | 'out-of-domain' | 'failed' | 'stopped'
+    # frozen: a published status is shared by every reader; finite by construction, so no NaN here
+    model_config = ConfigDict(frozen=True)
+
+    state: RunState = Field(description="running | paused | out-of-domain | failed | stopped")
+    reason: str | None = Field(description="why the run left its domain or failed, if it did")
     t: float
     step: int
     speed: float
-    rtf: float  # sim seconds per wall second over the last RTF_WINDOW_S of running
-    lag_s: float  # how far the sim is behind its schedule (wall seconds)
-    steps: int  # steps since the service started
-    missed_deadlines: int  # steps that finished after the next step was due
-    lag_resets: int  # times the loop gave up catching up and restarted its clock
-    step_ms: float  # mean compute time of one step (EMA)
+    rtf: float = Field(description=f"sim seconds per wall second over the last {RTF_WINDOW_S:g} s of running")
+    lag_s: float = Field(description="how far the sim is behind its schedule [wall s]")
+    steps: int = Field(description="steps since the service started")
+    missed_deadlines: int = Field(description="steps that finished after the next step was due")
+    lag_resets: int = Field(description="times the loop gave up catching up and restarted its clock")
+    step_ms: float = Field(description="mean compute time of one step (EMA) [ms]")
     trajectory: str
     seed: int
     preset: str
     ude_enabled: bool
     checkpoint: CheckpointInfo
-    reason: str | None  # why the run left its domain or failed
     warnings: tuple[str, ...]
 
 
@@ -75,7 +83,7 @@ class Published:
 
     version: int
     snapshot: dict[str, Any]
-    status: Status
+    status: RunStatus
     disturbances: tuple[tuple[int, Disturbance], ...]  # the ones added while it flies
     base_disturbance: DisturbanceParams  # the preset's constant and noise
     run_id: int  # bumps on reset, so readers know the traces restarted
@@ -345,7 +353,8 @@ class Runner:
                 f"behind real time: {rtf:.2f}x of the requested {self._speed:g}x"
                 f" (a step takes {self._step_ms:.1f} ms, the period is {self._clock.period * 1e3:.1f} ms)"
             )
-        status = Status(
+        # model_construct: every field is the runner's own, typed; skip validating it 100 times a second
+        status = RunStatus.model_construct(
             state=state,
             t=s.t,
             step=s.i,
@@ -382,4 +391,4 @@ def _check_speed(speed: float) -> float:
     return float(speed)
 
 
-__all__ = ["CheckpointInfo", "Conflict", "LoopNotRunning", "Published", "Runner", "Status"]
+__all__ = ["CheckpointInfo", "Conflict", "LoopNotRunning", "Published", "RunStatus", "Runner"]

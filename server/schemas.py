@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_validator
 
 from sim_core.disturbance import TARGETS, ForceDisturbance, NoiseDisturbance, WindDisturbance
 from sim_core.params import NoiseParams
@@ -13,7 +13,7 @@ from sim_core.reference import TRAJECTORIES
 from sim_core.state import N_STATE
 
 from server.checkpoints import check_name
-from server.runner import SPEED_RANGE
+from server.runner import SPEED_RANGE, CheckpointInfo, RunState, RunStatus
 
 FORCE_MAX_N = 50.0  # per component; enough to push the run out of its domain on purpose
 WIND_MAX_MS = 30.0
@@ -26,7 +26,8 @@ Trajectory = Literal[TRAJECTORIES]  # type: ignore[valid-type]
 
 
 class _Request(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    # strict: a bool is not a number, a string is not a number (JSON's own types only)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
 
 class _Response(BaseModel):
@@ -37,42 +38,79 @@ class _Response(BaseModel):
 # ----- requests -----
 
 
-class DisturbanceRequest(_Request):
-    """Exactly one of force, wind_velocity or noise; it starts at the current sim time."""
+class NoiseRequest(NoiseParams):
+    """NoiseParams as a request gives it: strict types, and a kind that adds noise."""
 
-    target: Literal[TARGETS] = Field(  # type: ignore[valid-type]
-        "payload", description="body the force acts on ('all': each of the four); force only"
-    )
-    force: tuple[_F, _F, _F] | None = Field(None, description=f"force [N], each component within +-{FORCE_MAX_N}")
-    wind_velocity: tuple[_W, _W, _W] | None = Field(
-        None, description=f"air velocity [m/s] (drag on every body), each component within +-{WIND_MAX_MS}"
-    )
-    noise: NoiseParams | None = Field(None, description="extra random force on every body: kind and scale [N]")
+    model_config = ConfigDict(strict=True, allow_inf_nan=False)
+
+    kind: Literal["uniform", "gaussian"]
+
+
+class _Timing(_Request):
     duration_s: float | None = ForceDisturbance.model_fields["duration_s"]
     ramp_s: float = ForceDisturbance.model_fields["ramp_s"]
 
-    @model_validator(mode="after")
-    def _one_kind(self) -> DisturbanceRequest:
-        given = [k for k in ("force", "wind_velocity", "noise") if getattr(self, k) is not None]
-        if len(given) != 1:
-            raise ValueError(f"give exactly one of force, wind_velocity, noise (got {', '.join(given) or 'none'})")
-        if "target" in self.model_fields_set and self.force is None:
-            raise ValueError("target applies to force only (wind and noise act on every body)")
-        if self.noise is not None and self.noise.kind == "none":
-            raise ValueError("noise.kind must be 'uniform' or 'gaussian'")
-        return self
+    def _timing(self, start_t: float) -> dict:
+        return {"start_t": start_t, "duration_s": self.duration_s, "ramp_s": self.ramp_s}
 
-    def build(self, start_t: float) -> ForceDisturbance | WindDisturbance | NoiseDisturbance:
-        timing = {"start_t": start_t, "duration_s": self.duration_s, "ramp_s": self.ramp_s}
-        if self.force is not None:
-            return ForceDisturbance(target=self.target, force=self.force, **timing)
-        if self.wind_velocity is not None:
-            return WindDisturbance(wind_velocity=self.wind_velocity, **timing)
-        return NoiseDisturbance(noise=self.noise, **timing)
+
+class ForceRequest(_Timing):
+    """A force on one body (or each of the four)."""
+
+    target: Literal[TARGETS] = Field(  # type: ignore[valid-type]
+        "payload", description="body the force acts on ('all': each of the four)"
+    )
+    force: list[_F] = Field(min_length=3, max_length=3, description=f"[N], each component within +-{FORCE_MAX_N}")
+
+    def build(self, start_t: float) -> ForceDisturbance:
+        return ForceDisturbance(target=self.target, force=tuple(self.force), **self._timing(start_t))
+
+
+class WindRequest(_Timing):
+    """Wind: drag on every body."""
+
+    wind_velocity: list[_W] = Field(
+        min_length=3, max_length=3, description=f"air velocity [m/s], each component within +-{WIND_MAX_MS}"
+    )
+
+    def build(self, start_t: float) -> WindDisturbance:
+        return WindDisturbance(wind_velocity=tuple(self.wind_velocity), **self._timing(start_t))
+
+
+class ExtraNoiseRequest(_Timing):
+    """Extra random force on every body."""
+
+    noise: NoiseRequest = Field(description="kind and scale [N]")
+
+    def build(self, start_t: float) -> NoiseDisturbance:
+        return NoiseDisturbance(noise=NoiseParams(**self.noise.model_dump()), **self._timing(start_t))
+
+
+_KINDS = {"force": "force", "wind_velocity": "wind", "noise": "noise"}
+
+
+def _kind(body: Any) -> str | None:
+    """The variant a body asks for: the one kind key it holds (None: zero or several)."""
+    if isinstance(body, BaseModel):
+        return {ForceRequest: "force", WindRequest: "wind", ExtraNoiseRequest: "noise"}.get(type(body))
+    given = [tag for key, tag in _KINDS.items() if isinstance(body, dict) and key in body]
+    return given[0] if len(given) == 1 else None
+
+
+# The published schema is a oneOf of the three, each closed (additionalProperties: false), so
+# "exactly one of force, wind_velocity, noise" is in the schema, not only in the validator.
+DisturbanceRequest = Annotated[
+    Annotated[ForceRequest, Tag("force")] | Annotated[WindRequest, Tag("wind")] | Annotated[ExtraNoiseRequest, Tag("noise")],
+    Discriminator(
+        _kind,
+        custom_error_type="one_kind",
+        custom_error_message="give exactly one of force, wind_velocity, noise (target goes with force only)",
+    ),
+]
 
 
 class UdeRequest(_Request):
-    enabled: StrictBool
+    enabled: bool
 
 
 class SpeedRequest(_Request):
@@ -91,11 +129,23 @@ class ResetRequest(_Request):
 
 
 class CheckpointLoadRequest(_Request):
-    name: str = Field(max_length=128, description="file name in models/, e.g. acc2026_authors.pt")
+    # 125: room for the '.pt' added to a bare name within check_name's 128
+    name: str = Field(
+        max_length=125,
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
+        description="file name in models/, e.g. acc2026_authors.pt ('.pt' may be left out)",
+    )
+
+    @field_validator("name", mode="before")
+    @classmethod
+    def _plain_name(cls, v: Any) -> Any:
+        if isinstance(v, str):
+            check_name(v)  # its reason ("points outside models/") before the pattern's generic one
+        return v
 
     @field_validator("name")
     @classmethod
-    def _plain_name(cls, v: str) -> str:
+    def _with_suffix(cls, v: str) -> str:
         return check_name(v)
 
 
@@ -104,15 +154,8 @@ class CheckpointLoadRequest(_Request):
 
 class Health(_Response):
     status: Literal["ok"] = "ok"
-    sim: str = Field(description="running | paused | out-of-domain | failed | stopped")
+    sim: RunState
     t: float
-
-
-class CheckpointOut(_Response):
-    name: str
-    sha256: str
-    format: str
-    source: str = Field(description="'models/' or 'upload'")
 
 
 class ActiveDisturbance(_Response):
@@ -121,26 +164,6 @@ class ActiveDisturbance(_Response):
     kind: Literal["constant", "noise", "force", "wind"]
     params: dict[str, Any]
     scale_now: float = Field(description="ramp envelope at the current sim time, 0..1")
-
-
-class RunStatus(_Response):
-    state: str = Field(description="running | paused | out-of-domain | failed | stopped")
-    reason: str | None = Field(description="why the run left its domain or failed, if it did")
-    t: float
-    step: int
-    speed: float
-    rtf: float = Field(description="real-time factor over the last 2 s of running")
-    lag_s: float
-    steps: int
-    missed_deadlines: int
-    lag_resets: int
-    step_ms: float
-    trajectory: str
-    seed: int
-    preset: str
-    ude_enabled: bool
-    checkpoint: CheckpointOut
-    warnings: list[str]
 
 
 class Attitudes(_Response):
@@ -169,8 +192,11 @@ class StateResponse(RunStatus):
     payload_ref: list[float]
     drone_pos: list[list[float]] | None = Field(description="None once the run left its domain")
     attitudes: Attitudes
-    forces: Forces | None = Field(description="None before the first step of a run")
-    errors: Errors | None
+    # null, not NaN: JSON has no NaN, and a number field holding null would break the schema
+    forces: Forces | None = Field(
+        description="None before the first step of a run, and when that step's forces were not finite (a failed run)"
+    )
+    errors: Errors | None = Field(description="None under the same conditions as forces")
     disturbances: list[ActiveDisturbance]
 
 
@@ -197,9 +223,15 @@ class CheckpointEntry(_Response):
 class CheckpointList(_Response):
     checkpoints: list[CheckpointEntry]
     default: str
-    active: CheckpointOut
+    active: CheckpointInfo
     max_upload_bytes: int
 
 
+class Error(_Response):
+    """A refusal: the reason in words."""
+
+    detail: str
+
+
 class CheckpointLoaded(_Response):
-    active: CheckpointOut
+    active: CheckpointInfo

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import math
 import time
+import zipfile
 from pathlib import Path
 
 import httpx
@@ -185,7 +187,11 @@ def test_wind_noise_list_delete(fresh):
         ({"force": [1e6, 0, 0]}, "less than or equal"),
         ({"force": ["a", 0, 0]}, "force"),
         ({"force": [1, 0, 0], "target": "drone7"}, "target"),
-        ({"wind_velocity": [1, 0, 0], "target": "drone1"}, "force only"),
+        ({"wind_velocity": [1, 0, 0], "target": "drone1"}, "target"),
+        ({"force": [1, 0, 0], "noise": None}, "exactly one"),
+        ({"force": [True, 0, 0]}, "valid number"),  # strict: a bool is not a number
+        ({"force": ["1", 0, 0]}, "valid number"),
+        ({"noise": {"kind": "uniform", "scale": "1"}}, "valid number"),
         ({"wind_velocity": [-31, 0, 0]}, "greater than or equal"),
         ({"force": [1, 0, 0], "duration_s": 0}, "greater than"),
         ({"force": [1, 0, 0], "duration_s": -1}, "greater than"),
@@ -218,6 +224,45 @@ def test_malformed_json(api):
     assert r.status_code == 422 and r.json()["detail"]
     assert api.delete("/disturbance", params={"id": "x"}).status_code == 422
     assert api.delete("/disturbance", params={"id": 0}).status_code == 422
+
+
+def test_unparsable_body_is_a_documented_400(api):
+    paths = api.get("/openapi.json").json()["paths"]
+    for path in ("/reset", "/speed", "/ude/toggle", "/disturbance", "/checkpoints/load"):
+        r = api.post(path, content=b"\xff\xfe", headers={"content-type": "application/json"})
+        assert r.status_code in (400, 422), (path, r.text)
+        assert str(r.status_code) in paths[path]["post"]["responses"], path
+
+
+def test_405_names_every_method_of_the_path(api):
+    r = api.request("OPTIONS", "/disturbance")
+    assert r.status_code == 405 and r.headers["allow"] == "DELETE, GET, POST"
+    assert api.request("PUT", "/state").headers["allow"] == "GET"
+
+
+def test_the_schema_says_exactly_one_kind(api):
+    body = api.get("/openapi.json").json()["paths"]["/disturbance"]["post"]["requestBody"]
+    variants = body["content"]["application/json"]["schema"]["oneOf"]
+    assert [v["$ref"].rsplit("/", 1)[1] for v in variants] == ["ForceRequest", "WindRequest", "ExtraNoiseRequest"]
+
+
+def test_a_step_that_went_nan_reports_no_forces(svc):
+    """A failed step's forces are NaN; /state reports null forces, never null numbers."""
+    from server.api import state_response
+
+    p = svc.runner.latest
+    nan_snapshot = {
+        **p.snapshot,
+        **{k: (np.full(np.shape(v), np.nan).tolist() if k != "ude_T_err" else math.nan) for k, v in _forces(p).items()},
+    }
+    out = state_response(dataclasses.replace(p, snapshot=nan_snapshot))
+    assert out.forces is None and out.errors is None
+    assert "null" not in out.model_dump_json(include={"x", "x_ref", "t", "attitudes"})
+
+
+def _forces(p) -> dict:
+    keys = ("zeta_cmd", "zeta_applied", "delta", "ude_T_hat", "ude_perp_hat", "ude_T_err", "ude_perp_err", "payload_error")
+    return {k: p.snapshot.get(k, [0.0] * 3 if k != "ude_T_err" else 0.0) for k in keys}
 
 
 # ----- run control -----
@@ -255,7 +300,12 @@ def test_reset_trajectory_seed_x0(fresh):
         ({"x0": [0.0] * 17}, 422, "x0"),
         ({"x0": [0.0] * 18 + [1.0]}, 422, "x0"),
         ({"x0": [1e9] + [0.0] * 17}, 422, "x0"),
-        ({"x0": [0, 0, 0, 0.98, 0, 0, 0, 0, 0] + [0.0] * 9}, 400, "domain"),  # cable 1 horizontal
+        ({"x0": [0, 0, 0, 0.98, 0, 0, 0, 0, 0] + [0.0] * 9}, 422, "domain"),  # cable 1 horizontal
+        ({"x0": [0.0] * 18}, 422, "singular"),  # every cable vertical: went NaN at t = 0.01 s
+        ({"x0": [0, 0, 0, 0.3, 0, -0.3, 0, 0.1, 0] + [0.0] * 9}, 422, "one plane"),  # all in the x-z plane
+        ({"seed": False}, 422, "seed"),  # strict: a bool is not an int
+        ({"seed": "3"}, 422, "seed"),
+        ({"x0": [True] + [0.0] * 17}, 422, "x0"),
         ({"trajectory": "hover", "bogus": True}, 422, "bogus"),
     ],
 )
@@ -333,9 +383,9 @@ def test_traces_restart_with_a_reset(fresh):
 @pytest.mark.parametrize(
     "params, code, words",
     [
-        ({"signals": "payload_error,nope"}, 400, "nope"),
-        ({"signals": ""}, 400, "unknown signal"),
-        ({"signals": "x,,x_ref"}, 400, "unknown signal"),
+        ({"signals": "payload_error,nope"}, 422, "nope"),
+        ({"signals": ""}, 422, "unknown signal"),
+        ({"signals": "x,,x_ref"}, 422, "unknown signal"),
         ({"format": "xml"}, 422, "format"),
         ({"since": "yesterday"}, 422, "since"),
         ({"since": "1e400"}, 422, "since"),
@@ -397,6 +447,19 @@ def test_checkpoint_uploads(fresh, svc):
     fresh.post("/checkpoints/load", json={"name": FALLBACK_NAME}).raise_for_status()
 
 
+def _npz() -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, x=np.zeros(3))
+    return buf.getvalue()
+
+
+def _zip() -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        z.writestr("readme.txt", "hello")
+    return buf.getvalue()
+
+
 def test_bad_checkpoints_leave_the_controller_untouched(fresh, svc):
     good = (svc.models_dir / FALLBACK_NAME).read_bytes()
     cases = [
@@ -404,17 +467,22 @@ def test_bad_checkpoints_leave_the_controller_untouched(fresh, svc):
         ({"json": {"name": "/etc/passwd"}}, 422, "outside models/"),
         ({"json": {"name": "..\\x.pt"}}, 422, "outside models/"),
         ({"json": {"name": "missing.pt"}}, 404, "available"),
-        ({"json": {"name": "garbage.pt"}}, 400, "garbage.pt"),
+        ({"json": {"name": "garbage.pt"}}, 422, "garbage.pt: not a checkpoint: a text file"),
         ({"json": {"name": ""}}, 422, "name"),
         ({"json": {"nam": "x"}}, 422, "name"),
         ({"content": b"{", "headers": {"content-type": "application/json"}}, 422, "json"),
-        ({"files": {"file": ("evil.pt", _saved({"x": Payload()}))}}, 400, "pickled code"),
-        ({"files": {"file": ("shape.pt", _authors_format(svc.models_dir, break_shape=True))}}, 400, "shape"),
-        ({"files": {"file": ("junk.pt", b"\x00garbage" * 100)}}, 400, "junk.pt"),
-        ({"files": {"file": ("zip.pt", b"PK\x03\x04" + b"\x00" * 100)}}, 400, "unreadable"),
-        ({"files": {"file": ("cut.pt", good[: len(good) // 2])}}, 400, "truncated"),
-        ({"files": {"file": ("empty.pt", b"")}}, 400, "empty"),
-        ({"files": {"file": ("dict.pt", _saved({"a": torch.zeros(2)}))}}, 400, "neither"),
+        ({"files": {"file": ("evil.pt", _saved({"x": Payload()}))}}, 422, "pickled code"),
+        ({"files": {"file": ("shape.pt", _authors_format(svc.models_dir, break_shape=True))}}, 422, "shape"),
+        ({"files": {"file": ("junk.pt", b"\x00garbage" * 100)}}, 422, "junk.pt: not a checkpoint: unrecognised binary"),
+        ({"files": {"file": ("zip.pt", b"PK\x03\x04" + b"\x00" * 100)}}, 422, "truncated or damaged zip"),
+        ({"files": {"file": ("cut.pt", good[: len(good) // 2])}}, 422, "truncated"),
+        ({"files": {"file": ("empty.pt", b"")}}, 422, "not a checkpoint: an empty file"),
+        ({"files": {"file": ("dict.pt", _saved({"a": torch.zeros(2)}))}}, 422, "neither"),
+        ({"files": {"file": ("passwd", b"root:x:0:0:root:/root:/bin/bash\n")}}, 422, "passwd: not a checkpoint: a text file"),
+        ({"files": {"file": ("card.json", b'{"description": "x"}')}}, 422, "not a checkpoint: a JSON text file"),
+        ({"files": {"file": ("a.npz", _npz())}}, 422, "not a checkpoint: a numpy .npz archive (arrays: x.npy)"),
+        ({"files": {"file": ("a.zip", _zip())}}, 422, "not a checkpoint: a zip archive without data.pkl"),
+        ({"files": {"file": ("a.png", b"\x89PNG\r\n\x1a\n" + b"\x00" * 20)}}, 422, "not a checkpoint: a PNG image"),
         ({"files": {"file": ("big.pt", b"\x00" * (MAX_CHECKPOINT_BYTES + 1))}}, 413, "limit"),
         ({"files": {"checkpoint": ("x.pt", good)}}, 422, "field 'file'"),
         ({"content": b"name=x", "headers": {"content-type": "application/x-www-form-urlencoded"}}, 415, "multipart"),

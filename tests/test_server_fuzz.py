@@ -1,23 +1,30 @@
-"""Property-based fuzzing of the OpenAPI schema (schemathesis) against a live service: no 5xx."""
+"""Property-based fuzzing of the OpenAPI schema against a live service: the schemathesis CLI,
+exactly ``schemathesis run URL/openapi.json --checks all``, must find nothing.
+
+--checks all holds the checks an earlier Python-API fuzz here ran (no 5xx, response schema and
+content type conformance) and adds status codes, headers, Allow, positive and negative data.
+It runs from the repository root so that schemathesis.toml applies: the two operations whose
+schema-valid bodies can still be refused with a documented 422 (a physically impossible x0, a
+file that is not a checkpoint).
+"""
 
 from __future__ import annotations
 
+import re
+import subprocess
+import sys
+from pathlib import Path
+
 import httpx
 import pytest
-import schemathesis
-from hypothesis import HealthCheck, settings
-from schemathesis.checks import not_a_server_error
-from schemathesis.specs.openapi.checks import content_type_conformance, response_schema_conformance
 
-from server.api import create_app
 from server.app import Service
-from server.checkpoints import MODELS_DIR
-from server.testing import models_copy
+from server.testing import ROOT, models_copy
 
-# The schema is built without a service (routes only read the runner when called) because
-# schemathesis' fixture-based loader does not work with pytest 9; the live one is compared below.
-SCHEMA = create_app(None, models_dir=MODELS_DIR).openapi()  # type: ignore[arg-type]
-schema = schemathesis.openapi.from_dict(SCHEMA)
+SCHEMATHESIS = Path(sys.executable).parent / "schemathesis"
+# Per operation and phase; the coverage phase's boundary cases come on top. The default (100)
+# gives ~1,300 cases in ~30 s on 2 cores and has found nothing either.
+MAX_EXAMPLES = 15
 
 
 @pytest.fixture(scope="module")
@@ -26,17 +33,18 @@ def service(tmp_path_factory):
         yield s
 
 
-def test_the_live_schema_is_the_fuzzed_one(service):
-    assert httpx.get(f"{service.api_url}/openapi.json").json() == SCHEMA
-
-
-@schema.parametrize()
-@settings(max_examples=100, deadline=None, suppress_health_check=list(HealthCheck))
-def test_no_server_errors(case, service):
-    case.call_and_validate(
-        base_url=service.api_url, checks=[not_a_server_error, response_schema_conformance, content_type_conformance]
+@pytest.mark.slow
+def test_schemathesis_finds_nothing(service):
+    cmd = [str(SCHEMATHESIS), "run", f"{service.api_url}/openapi.json", "--checks", "all"]
+    r = subprocess.run(
+        [*cmd, "--max-examples", str(MAX_EXAMPLES)], cwd=ROOT, capture_output=True, text=True, timeout=300
     )
-    # Whatever the fuzzer did (pushed the run out of its domain, paused it...), the service answers.
+    out = r.stdout + r.stderr
+    m = re.search(r"(\d+) generated, (\d+) passed", out)
+    assert r.returncode == 0 and m, out[-6000:]
+    generated, passed = map(int, m.groups())
+    assert generated == passed > 100, out[-3000:]
+    # Whatever the fuzzer did (pushed the run out of its domain, paused it...), the service serves.
     assert service.runner.running
 
 
