@@ -13,6 +13,7 @@ import numpy as np
 from fastapi import FastAPI, HTTPException, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.encoders import jsonable_encoder
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
@@ -27,7 +28,7 @@ from sim_core.disturbance import ForceDisturbance, WindDisturbance
 from sim_core.traces import SIGNALS
 
 from server import checkpoints as ckpt
-from server.runner import CheckpointInfo, Conflict, LoopNotRunning, Published, Runner, RunStatus
+from server.runner import Conflict, LoopNotRunning, Published, Runner, RunStatus
 from server.schemas import (
     ActiveDisturbance,
     Attitudes,
@@ -105,11 +106,10 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> Response:
-        headers = dict(exc.headers or {})
         if exc.status_code == 405:
             # Starlette names only the first route matching the path; a path has one per method.
-            headers["Allow"] = ", ".join(_allowed(app, request))
-        return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=headers)
+            exc.headers = {**(exc.headers or {}), "Allow": ", ".join(_allowed(app, request))}
+        return await http_exception_handler(request, exc)
 
     def command(fn, *args, loc: tuple[str, ...] = ("body",), **kwargs):
         """Run a runner command, turning its refusals into 4xx/503 (a ValueError: the request's
@@ -137,7 +137,7 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
         command(runner.pause)
         return runner.latest.status
 
-    @app.post("/resume", response_model=RunStatus, responses={409: {"model": Error, "description": "the run left its domain"}})
+    @app.post("/resume", response_model=RunStatus, responses={409: {"model": Error, "description": "the run cannot resume"}})
     def resume() -> RunStatus:
         command(runner.resume)
         return runner.latest.status

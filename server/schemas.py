@@ -31,7 +31,8 @@ class _Request(BaseModel):
 
 
 class _Response(BaseModel):
-    # A run that blew up can hold NaN in its last forces; JSON has no NaN, so send null.
+    # JSON has no NaN: a stray one goes out as null (state_response drops a failed step's forces
+    # whole, so that a number field never holds null).
     model_config = ConfigDict(ser_json_inf_nan="null")
 
 
@@ -100,7 +101,9 @@ def _kind(body: Any) -> str | None:
 # The published schema is a oneOf of the three, each closed (additionalProperties: false), so
 # "exactly one of force, wind_velocity, noise" is in the schema, not only in the validator.
 DisturbanceRequest = Annotated[
-    Annotated[ForceRequest, Tag("force")] | Annotated[WindRequest, Tag("wind")] | Annotated[ExtraNoiseRequest, Tag("noise")],
+    Annotated[ForceRequest, Tag("force")]
+    | Annotated[WindRequest, Tag("wind")]
+    | Annotated[ExtraNoiseRequest, Tag("noise")],
     Discriminator(
         _kind,
         custom_error_type="one_kind",
