@@ -190,8 +190,10 @@ def test_bad_x0_files(tmp_path):
     bad = np.zeros(18)
     bad[3] = 1.5  # |r_1| > l: no cable can do that
     np.save(tmp_path / "outside.npy", bad)
+    np.save(tmp_path / "vertical.npy", np.zeros(18))  # every cable vertical: the allocation is singular
     (tmp_path / "junk.npy").write_text("junk")
-    for f, msg in [("short.npy", "shape"), ("outside.npy", "outside the model's domain"), ("junk.npy", "cannot read")]:
+    for f, msg in [("short.npy", "shape"), ("outside.npy", "outside the model's domain"),
+                   ("vertical.npy", "force allocation [n_1 n_2 n_3] is singular"), ("junk.npy", "cannot read")]:
         r = slungsim("simulate", "--x0", tmp_path / f, "--out", tmp_path / "o.npz", "--checkpoint", AUTHORS, "--quiet")
         assert r.returncode != 0 and msg in r.stderr and "Traceback" not in r.stderr, r.stderr
 
