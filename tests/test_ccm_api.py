@@ -6,7 +6,7 @@ import pytest
 import torch
 from torch.func import jacrev, vmap
 
-from sim_core.ccm import DEFAULT_CHECKPOINT, CheckpointError, load
+from sim_core.ccm import CheckpointError, load
 from sim_core.ccm.data import generator, sample_training
 from sim_core.ccm.jacobians import controller_jacobian, loop_jacobian
 from sim_core.params import PhysicalParams
@@ -15,7 +15,7 @@ from conftest import AUTHORS as _AUTHORS, PICKLED as _PICKLED
 
 AUTHORS = str(_AUTHORS)
 PICKLED = str(_PICKLED)
-SOURCES = [AUTHORS] + ([None] if DEFAULT_CHECKPOINT.is_file() else [])
+SOURCES = [AUTHORS, None]  # None: the shipped default
 
 
 @pytest.fixture(scope="module")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import subprocess
@@ -19,11 +20,27 @@ from sim_core.ccm.model import CCMModel
 from conftest import AUTHORS, DATA, PICKLED, REPO
 
 
+def slungsim(*args) -> subprocess.CompletedProcess:
+    """``slungsim ARGS`` in this process (a fresh interpreter costs seconds of torch import per
+    call): its exit code and what it wrote. ``test_the_console_entry_point`` runs the real one."""
+    from slungsim.cli import main
 
-def slungsim(*args, timeout=300):
-    return subprocess.run(
-        [sys.executable, "-m", "slungsim", *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=REPO
+    out, err, threads = io.StringIO(), io.StringIO(), torch.get_num_threads()
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = main([str(a) for a in args])
+    finally:
+        torch.set_num_threads(threads)  # main sets the threads for its batch
+    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
+
+
+@pytest.mark.slow
+def test_the_console_entry_point(tmp_path):
+    r = subprocess.run(
+        [sys.executable, "-m", "slungsim", "simulate", "--checkpoint", "/etc/passwd", "--out", tmp_path / "o.npz"],
+        capture_output=True, text=True, timeout=300, cwd=REPO,
     )
+    assert r.returncode == 1 and r.stderr.strip() == "error: passwd: not a checkpoint: a text file", r.stderr
 
 
 def test_authors_checkpoint_matches_their_samples():
@@ -82,6 +99,7 @@ def test_our_format_roundtrip(tmp_path):
     assert torch.equal(m.metric(x), m2.metric(x)) and info["card"] == {"note": "x"}
 
 
+@pytest.mark.slow
 def test_simulate_writes_traces_csv_plot_and_summary(tmp_path):
     out = tmp_path / "tr.npz"
     r = slungsim("simulate", "--trajectory", "circle", "--duration", "0.5", "--checkpoint", AUTHORS, "--out", out,
