@@ -104,7 +104,9 @@ class ClosedLoop:
         """
         trajectory = trajectory or self.trajectory
         p = self.params
-        reference = ReferenceStream(trajectory, p.physical, p.dt, mode=self.reference_mode)
+        reference = ReferenceStream(
+            trajectory, p.physical, p.dt, mode=self.reference_mode, staging=p.reference.feedforward_staging
+        )
         if x0 is None:
             x = reference.at(0)[0].expand(self.batch, N_STATE).clone()
         else:

@@ -1,7 +1,7 @@
 """Parameters of the closed loop: one pydantic source of defaults, with named presets.
 
 The ``paper`` preset is what the paper states; ``acc2026-code`` is what the authors' published
-code runs (see ``../shared/SPEC.md`` and ``../shared/reference/README.md``).
+code runs, down to the orderings that their recorded runs depend on (``tests/data/README.md``).
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 PRESET_NAMES = ("paper", "acc2026-code")
+FeedforwardStaging = Literal["stage-times", "zoh"]
 
 
 class _Model(BaseModel):
@@ -87,6 +88,18 @@ class AttitudeParams(_Model):
     )
 
 
+class ReferenceParams(_Model):
+    """How the RK4 reference x*(t) is integrated from the feed-forward k*(t)."""
+
+    feedforward_staging: FeedforwardStaging = Field(
+        "stage-times",
+        description=(
+            "'stage-times': k* at t_i, t_i + dt/2, t_i + dt in the RK4 stages (paper);"
+            " 'zoh': k*(t_i) held over the whole step, as the authors' code integrates x*"
+        ),
+    )
+
+
 class CCMParams(_Model):
     """Contraction-metric constants used by training and certification."""
 
@@ -126,6 +139,7 @@ class SimParams(_Model):
     controller: ControllerParams = ControllerParams()
     ude: UDEParams = UDEParams()
     attitude: AttitudeParams = AttitudeParams()
+    reference: ReferenceParams = ReferenceParams()
     ccm: CCMParams = CCMParams()
     disturbance: DisturbanceParams = DisturbanceParams()
     drag: DragParams = DragParams()
@@ -144,6 +158,7 @@ def preset(name: str = "paper") -> SimParams:
             controller=ControllerParams(f_b=5.0, a=0.3, error_hold=True),
             ude=UDEParams(allocation="l", start_step=2, zero_initial_momentum=False),
             attitude=AttitudeParams(staging="per-stage"),
+            reference=ReferenceParams(feedforward_staging="zoh"),
             disturbance=DisturbanceParams(noise=NoiseParams(kind="gaussian", scale=0.3)),
         )
     raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESET_NAMES)}")

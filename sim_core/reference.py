@@ -1,8 +1,10 @@
 """Reference trajectories x*(t) and feed-forward k*(t): hover, circle, figure-8.
 
 Two ways to build x*:
-- ``rk4`` (SPEC, the authors' way): integrate the undisturbed model under k*(t) from the
-  initial reference state, with the same RK4 and dt as the closed loop.
+- ``rk4`` (the authors' way): integrate the undisturbed model under k*(t) from the initial
+  reference state, with the same RK4 and dt as the closed loop. ``staging`` says which k* the
+  RK4 stages see (``ReferenceParams.feedforward_staging``): k* at each stage's time, or, as the
+  authors' code does, k*(t_i) held over the whole step.
 - ``flat``: the exact differentially-flat reference; the payload follows the path exactly with
   the cables held at their nominal projections, and k* solves the model's equations for it.
 """
@@ -10,17 +12,18 @@ Two ways to build x*:
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Literal, get_args
 
 import torch
 
 from sim_core import dynamics
 from sim_core.integrate import rk4
-from sim_core.params import PhysicalParams
+from sim_core.params import FeedforwardStaging, PhysicalParams
 from sim_core.state import CABLE_PROJ, PAYLOAD_POS, PAYLOAD_VEL, N_STATE
 
 TRAJECTORIES = ("hover", "circle", "figure8")
 ReferenceMode = Literal["rk4", "flat"]
+STAGINGS = get_args(FeedforwardStaging)
 OMEGA = 0.1  # rad/s, both moving paths
 CIRCLE_RADIUS = 2.0
 
@@ -70,7 +73,7 @@ def initial_reference(name: str, p: PhysicalParams) -> torch.Tensor:
 
 
 def feedforward(name: str, t: torch.Tensor, p: PhysicalParams) -> torch.Tensor:
-    """SPEC k*(t): hover share of the payload's weight plus (m_t / 3) a_p*(t): t (N,) -> (N, 9)."""
+    """k*(t): hover share of the payload's weight plus (m_t / 3) a_p*(t): t (N,) -> (N, 9)."""
     _, _, acc = payload_path(name, t)
     a = azimuths(p)
     hover = (p.m_p * p.g / 3) * torch.cat([math.tan(math.radians(p.theta_z_deg)) * a, torch.ones(3, 1)], -1)
@@ -92,13 +95,21 @@ def flat_reference(name: str, t: torch.Tensor, p: PhysicalParams) -> tuple[torch
     return x, k.flatten(1)
 
 
-def reference_step(p: PhysicalParams, dt: float):
-    """One RK4 step of the undisturbed model under k*: step(x (1, 18), k (3, 9) at the stage
-    times) -> (1, 18)."""
+def reference_step(p: PhysicalParams, dt: float, staging: FeedforwardStaging = "stage-times"):
+    """One RK4 step of the undisturbed model under k*: step(x (1, 18), k (3, 9) at t_i,
+    t_i + dt/2, t_i + dt) -> (1, 18). With ``zoh`` every stage uses k[0].
+
+    Holding k* lags the forcing by dt/2 on average, so the held x* trails the path by
+    |v_p*| dt/2 and, on the circle, gains a velocity offset a_p*(0) dt/2 = 1e-4 m/s that the
+    undisturbed model never corrects: 6 mm of drift from the stage-times x* after 63 s.
+    """
+    if staging not in STAGINGS:
+        raise ValueError(f"unknown feed-forward staging {staging!r}; choose one of {', '.join(STAGINGS)}")
     zero_d = torch.zeros(1, 12, dtype=torch.float64)
+    hold = staging == "zoh"
 
     def step(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
-        return rk4(x, dt, lambda y, c: dynamics.xdot(y, k[int(2 * c)].unsqueeze(0), zero_d, p))
+        return rk4(x, dt, lambda y, c: dynamics.xdot(y, k[0 if hold else int(2 * c)].unsqueeze(0), zero_d, p))
 
     return step
 
@@ -110,20 +121,30 @@ class ReferenceStream:
     ``block`` steps, which is cheap; x* is integrated one RK4 step per new index, so no call
     stalls the real-time loop. A closed loop integrates x* inside its own step and ``push``es
     it, so the stream integrates only what nobody pushed. ``at(i)`` returns (x* (18,), k* (9,));
-    steps before the last ``forget_before`` are dropped.
+    steps before the last ``forget_before`` are dropped. ``staging`` is passed to
+    ``reference_step``; a pushing loop must integrate with the same one.
     """
 
-    def __init__(self, name: str, p: PhysicalParams, dt: float, *, mode: ReferenceMode = "rk4", block: int = 1024) -> None:
+    def __init__(
+        self,
+        name: str,
+        p: PhysicalParams,
+        dt: float,
+        *,
+        mode: ReferenceMode = "rk4",
+        staging: FeedforwardStaging = "stage-times",
+        block: int = 1024,
+    ) -> None:
         if name not in TRAJECTORIES:
             raise ValueError(f"unknown trajectory {name!r}; choose one of {', '.join(TRAJECTORIES)}")
         if mode not in ("rk4", "flat"):
             raise ValueError(f"unknown reference mode {mode!r}; choose rk4 or flat")
-        self.name, self.p, self.dt, self.mode, self.block = name, p, dt, mode, block
+        self.name, self.p, self.dt, self.mode, self.staging, self.block = name, p, dt, mode, staging, block
         self._start = 0  # step index of self._x[0]
         self._xs = [initial_reference(name, p)]  # x*_i for i = start, start + 1, ...
         self._k_start = 0  # step index of self._k[0]
         self._k = torch.empty(0, 3, 9, dtype=torch.float64)  # k* at t_i, t_i + dt/2, t_i + dt
-        self._rk4 = reference_step(p, dt)
+        self._rk4 = reference_step(p, dt, staging)
 
     def _ff(self, t: torch.Tensor) -> torch.Tensor:
         if self.mode == "flat":

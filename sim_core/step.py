@@ -6,15 +6,17 @@ Two stagings (``AttitudeParams.staging``):
 - ``zoh`` (paper preset): a 100 Hz digital controller. The command (zeta_c, R_d, omega_d,
   thrust) is computed at the step's start and held; payload, cables, quaternions and body
   rates integrate together in one RK4 step, with the torque law evaluated at every stage.
-- ``per-stage`` (acc2026-code preset): the authors' order, reproduced for their traces
-  (``../shared/reference/README.md``, "How the authors' loop orders one step").
+- ``per-stage`` (acc2026-code preset): the order of the authors' code, reproduced for their
+  recorded runs: networks re-evaluated at every stage with the step-start error, an attitude
+  sub-step per stage.
 
 Shapes: x (B, 18), q (B, 3, 4), w (B, 3, 3), R_hist (B, 2, 3, 3, 3), est_* as ``UDEState``,
 x_ref (18,), k_stages (3, 9) = k* at t_i, t_i + dt/2, t_i + dt, delta (B, 12), gates (4,) =
 [UDE on, UDE updates, omega_d valid, its rate valid] as 0/1.
 
-The reference's own RK4 step (x*_i -> x*_{i+1}, ``reference.reference_step``) runs here too,
-so that a compiled loop pays one call per step, not two.
+The reference's own RK4 step (x*_i -> x*_{i+1}, ``reference.reference_step``, staged as
+``ReferenceParams.feedforward_staging`` says) runs here too, so that a compiled loop pays one
+call per step, not two.
 """
 
 from __future__ import annotations
@@ -62,7 +64,8 @@ class Stepper:
 
     def __init__(self, params: SimParams, *, integrate_reference: bool = True) -> None:
         self.p = params
-        self._ref_step = reference_step(params.physical, params.dt) if integrate_reference else None
+        staging = params.reference.feedforward_staging
+        self._ref_step = reference_step(params.physical, params.dt, staging) if integrate_reference else None
         P = params.physical
         self.J = torch.diag(torch.tensor(P.J, dtype=torch.float64))
         self.J_inv = torch.linalg.inv(self.J)

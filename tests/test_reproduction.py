@@ -1,4 +1,5 @@
-"""The acc2026-code preset reproduces the authors' recorded hover runs (63 s, UDE on and off)."""
+"""The acc2026-code preset reproduces the authors' recorded runs (63 s, hover and circle, UDE on
+and off) with their checkpoint."""
 
 from __future__ import annotations
 
@@ -12,10 +13,13 @@ from sim_core.params import NoiseParams, preset
 
 from conftest import DATA
 
+PAYLOAD_TOL = 1e-3  # m, max |x_p - recorded x_p| over the run
+REFERENCE_TOL = 0.5e-3  # m, max |x* - recorded x*| over the whole reference state
 
 
-def run_like_authors(ude_on: bool) -> tuple[dict, dict]:
-    golden = dict(np.load(DATA / f"golden_hover_ude_{'on' if ude_on else 'off'}.npz"))
+def run_like_authors(trajectory: str, ude_on: bool) -> tuple[dict, dict]:
+    """Our run and the recording (both dicts of arrays, one row per step)."""
+    golden = dict(np.load(DATA / f"golden_{trajectory}_ude_{'on' if ude_on else 'off'}.npz"))
     p = preset("acc2026-code")
     p = p.model_copy(
         update={
@@ -24,20 +28,22 @@ def run_like_authors(ude_on: bool) -> tuple[dict, dict]:
         }
     )
     model, _ = load_checkpoint(DATA / "acc2026_model_best.pth.tar", f_b=5.0)
-    cl = ClosedLoop(p, model, trajectory="hover", x0=torch.tensor(golden["xinit"]))
+    cl = ClosedLoop(p, model, trajectory=trajectory, x0=torch.tensor(golden["xinit"]))
     tr = cl.run(len(golden["t"])).to_npz_dict()
     return tr, golden
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("trajectory", ["hover", "circle"])
 @pytest.mark.parametrize("ude_on", [True, False], ids=["ude_on", "ude_off"])
-def test_reproduces_authors_hover_traces(ude_on):
-    tr, g = run_like_authors(ude_on)
+def test_reproduces_authors_traces(trajectory, ude_on):
+    tr, g = run_like_authors(trajectory, ude_on)
     assert tr["x"].shape == g["x"].shape
     np.testing.assert_allclose(tr["t"], g["t"], atol=1e-9)
     dev = np.linalg.norm(tr["x"][:, :3] - g["x"][:, :3], axis=1)
-    assert dev.max() < 2e-3, f"payload deviates {dev.max() * 1e3:.2f} mm from the recorded run"
+    assert dev.max() <= PAYLOAD_TOL, f"payload deviates {dev.max() * 1e3:.2f} mm from the recorded run"
     ref_dev = np.linalg.norm(tr["x_ref"] - g["xstar"], axis=1)
-    assert ref_dev.max() < 1e-3, f"reference deviates {ref_dev.max() * 1e3:.3f} mm"
+    assert ref_dev.max() <= REFERENCE_TOL, f"reference deviates {ref_dev.max() * 1e3:.3f} mm"
     # the recorded force after the attitude loop, and the attitudes, agree too
     assert np.abs(tr["zeta_applied"] - g["u_applied"]).max() < 0.05
     assert np.abs(tr["attitude"][:, :12] - g["attitude"][:, :12]).max() < 0.02
