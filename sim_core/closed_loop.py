@@ -264,17 +264,30 @@ def _compiled(fn):
 
     - ``cpp_wrapper``: the generated wrapper is C++, not Python; the ~300 small buffer
       allocations and views of a step cost much less from there.
-    - Tensor guards only: dynamo otherwise re-checks ~600 facts about the Python objects the
-      step reads (every field of the preset, the flown module's structure) on every call.
-      Those cannot change under a ``ClosedLoop``: the params are frozen pydantic models, the
-      stepper and the flown module live as long as the loop, and ``set_model`` copies weights
-      in place (tensor data, not guarded). Shapes, dtypes and strides are still checked, so a
-      reset to another batch size recompiles as it should.
+    - Guards: see ``_keep_guards``.
     Measured, one thread: the two options took a step from ~680 us to ~370 us (the kernels
     themselves take ~20 us).
     """
-    options = {"cpp_wrapper": True, "guard_filter_fn": torch.compiler.keep_tensor_guards_unsafe}
+    options = {"cpp_wrapper": True, "guard_filter_fn": _keep_guards}
     return torch.compile(fn, dynamic=False, options=options)
+
+
+def _keep_guards(entries) -> list[bool]:
+    """Keep the tensor guards and the Python constants that the graph has baked in.
+
+    Dynamo otherwise re-checks ~800 facts about the objects the step reads (types, the flown
+    module's structure and hooks) on every call. Those cannot change under a ``ClosedLoop``:
+    the params are frozen pydantic models, the stepper and the flown module live as long as the
+    loop, and ``set_model`` copies weights in place (tensor data, not guarded). Shapes, dtypes
+    and strides are still checked, so a reset to another batch size recompiles as it should.
+
+    The constants (the preset's numbers and choices, such as the reference's feed-forward
+    staging, and the flown f_b and a) must stay: dynamo caches the compiled step on the code
+    object, which every loop in the process shares, so without them a second loop with another
+    preset would fly the first loop's graph. They cost no measurable time per step.
+    """
+    tensors = torch.compiler.keep_tensor_guards_unsafe(entries)
+    return [keep or e.guard_type in ("CONSTANT_MATCH", "EQUALS_MATCH") for keep, e in zip(tensors, entries)]
 
 
 def domain_reason(x: torch.Tensor, p, t: float) -> str:
