@@ -82,7 +82,7 @@ def desired_rotation(f_lc: torch.Tensor, psi: float = 0.0) -> tuple[torch.Tensor
 
 
 def rates_from_history(
-    R_d: torch.Tensor, R_prev: torch.Tensor, R_prev2: torch.Tensor, dt: float, valid: torch.Tensor
+    R_d: torch.Tensor, R_prev: torch.Tensor, R_prev2: torch.Tensor, dt: float, valid: torch.Tensor, skew: bool = False
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """omega_d and its rate by backward differences over the last three desired rotations.
 
@@ -90,9 +90,19 @@ def rates_from_history(
     values. valid (2,) holds 0/1 for "omega_d has history" (step >= 1) and "its rate has"
     (step >= 2): before that each is zero, as in the authors' code, which also spares the
     tracker a start-up kick. A tensor, not a branch, so one compiled step serves every step.
+
+    ``skew``: omega_d,k = (skew part of (R_{k-1}^T R_k - I) / dt)^v instead, as the authors' code
+    computes it. The two differ at second order in the rotation between steps, which matters
+    where the desired rotation jumps, as it does at the UDE's first compensation.
     """
-    w_d = vee(R_d.transpose(-1, -2) @ (R_d - R_prev)) / dt
-    w_prev = vee(R_prev.transpose(-1, -2) @ (R_prev - R_prev2)) / dt
+
+    def rate(R: torch.Tensor, R_before: torch.Tensor) -> torch.Tensor:
+        if skew:
+            A = R_before.transpose(-1, -2) @ R
+            return vee(A - A.transpose(-1, -2)) / (2 * dt)
+        return vee(R.transpose(-1, -2) @ (R - R_before)) / dt
+
+    w_d, w_prev = rate(R_d, R_prev), rate(R_prev, R_prev2)
     return w_d * valid[0], (w_d - w_prev) * (valid[1] / dt)
 
 

@@ -79,6 +79,13 @@ class AttitudeParams(_Model):
     b_r: float = Field(0.5, gt=0, le=100)
     b_omega: float = Field(2.0, gt=0, le=100)
     quat_norm_gain: float = Field(100.0, ge=0, le=1e4, description="gain of the |q| = 1 restoring term")
+    omega_d_formula: Literal["difference", "skew"] = Field(
+        "difference",
+        description=(
+            "omega_d from consecutive desired rotations: 'difference': (R_d^T (R_d - R_prev) / dt)^v"
+            " (paper); 'skew': the skew part of (R_prev^T R_d - I) / dt, as the authors' code does"
+        ),
+    )
     staging: Literal["zoh", "per-stage"] = Field(
         "zoh",
         description=(
@@ -157,7 +164,7 @@ def preset(name: str = "paper") -> SimParams:
             preset="acc2026-code",
             controller=ControllerParams(f_b=5.0, a=0.3, error_hold=True),
             ude=UDEParams(allocation="l", start_step=2, zero_initial_momentum=False),
-            attitude=AttitudeParams(staging="per-stage"),
+            attitude=AttitudeParams(staging="per-stage", omega_d_formula="skew"),
             reference=ReferenceParams(feedforward_staging="zoh"),
             disturbance=DisturbanceParams(noise=NoiseParams(kind="gaussian", scale=0.3)),
         )

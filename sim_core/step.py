@@ -112,7 +112,8 @@ class Stepper:
     def _command(self, zeta_c, R_hist, gates):
         """Desired rotation (B, 3, 3, 3), thrust (B, 3), omega_d and its rate (B, 3, 3)."""
         R_d, f = att.desired_rotation(per_drone(zeta_c) - self.mg)
-        w_d, wdot_d = att.rates_from_history(R_d, R_hist[:, 0], R_hist[:, 1], self.p.dt, gates[2:])
+        skew = self.p.attitude.omega_d_formula == "skew"
+        w_d, wdot_d = att.rates_from_history(R_d, R_hist[:, 0], R_hist[:, 1], self.p.dt, gates[2:], skew)
         return R_d, f, w_d, wdot_d
 
     def _applied(self, R, f):
