@@ -282,11 +282,12 @@ def _keep_guards(entries) -> list[bool]:
     and strides are still checked, so a reset to another batch size recompiles as it should.
 
     The constants (the preset's numbers and choices, such as the reference's feed-forward
-    staging, and the flown f_b and a) must stay: dynamo caches the compiled step on the code
-    object, which every loop in the process shares, so without them a second loop with another
-    preset would fly the first loop's graph. They cost no measurable time per step.
+    staging, and the flown f_b and a) and the flown weights' dtypes and shapes must stay:
+    dynamo caches the compiled step on the code object, which every loop in the process
+    shares, so without them a second loop with another preset or network precision would fly
+    the first loop's graph. They cost no measurable time per step.
     """
-    tensors = torch.compiler.keep_tensor_guards_unsafe(entries)
+    tensors = torch.compiler.keep_tensor_guards_unsafe(entries, keep_parameters=True)
     return [keep or e.guard_type in ("CONSTANT_MATCH", "EQUALS_MATCH") for keep, e in zip(tensors, entries)]
 
 
