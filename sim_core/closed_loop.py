@@ -285,7 +285,7 @@ def _keep_guards(entries) -> list[bool]:
     staging, and the flown f_b and a) and the flown weights' dtypes and shapes must stay:
     dynamo caches the compiled step on the code object, which every loop in the process
     shares, so without them a second loop with another preset or network precision would fly
-    the first loop's graph. They cost no measurable time per step.
+    the first loop's graph. They cost ~15 us a step (best of five: 277 vs 262 us).
     """
     tensors = torch.compiler.keep_tensor_guards_unsafe(entries, keep_parameters=True)
     return [keep or e.guard_type in ("CONSTANT_MATCH", "EQUALS_MATCH") for keep, e in zip(tensors, entries)]
