@@ -1,7 +1,7 @@
 """Parameters of the closed loop: one pydantic source of defaults, with named presets.
 
 The ``paper`` preset is what the paper states; ``acc2026-code`` is what the authors' published
-code runs, down to the orderings that their recorded runs depend on (``tests/data/README.md``).
+code runs, down to the orderings that their recorded runs (``tests/data``) depend on.
 """
 
 from __future__ import annotations
