@@ -1,7 +1,7 @@
 """Parameters of the closed loop: one pydantic source of defaults, with named presets.
 
 The ``paper`` preset is what the paper states; ``acc2026-code`` is what the authors' published
-code runs (see ``../shared/SPEC.md`` and ``../shared/reference/README.md``).
+code runs, down to the orderings that their recorded runs (``tests/data``) depend on.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 PRESET_NAMES = ("paper", "acc2026-code")
+FeedforwardStaging = Literal["stage-times", "zoh"]
 
 
 class _Model(BaseModel):
@@ -78,11 +79,30 @@ class AttitudeParams(_Model):
     b_r: float = Field(0.5, gt=0, le=100)
     b_omega: float = Field(2.0, gt=0, le=100)
     quat_norm_gain: float = Field(100.0, ge=0, le=1e4, description="gain of the |q| = 1 restoring term")
+    omega_d_formula: Literal["difference", "skew"] = Field(
+        "difference",
+        description=(
+            "omega_d from consecutive desired rotations: 'difference': (R_d^T (R_d - R_prev) / dt)^v"
+            " (paper); 'skew': the skew part of (R_prev^T R_d - I) / dt, as the authors' code does"
+        ),
+    )
     staging: Literal["zoh", "per-stage"] = Field(
         "zoh",
         description=(
             "'zoh': command held over the step, rotation integrated with the payload (paper);"
             " 'per-stage': the authors' per-RK-stage attitude sub-step"
+        ),
+    )
+
+
+class ReferenceParams(_Model):
+    """How the RK4 reference x*(t) is integrated from the feed-forward k*(t)."""
+
+    feedforward_staging: FeedforwardStaging = Field(
+        "stage-times",
+        description=(
+            "'stage-times': k* at t_i, t_i + dt/2, t_i + dt in the RK4 stages (paper);"
+            " 'zoh': k*(t_i) held over the whole step, as the authors' code integrates x*"
         ),
     )
 
@@ -126,6 +146,7 @@ class SimParams(_Model):
     controller: ControllerParams = ControllerParams()
     ude: UDEParams = UDEParams()
     attitude: AttitudeParams = AttitudeParams()
+    reference: ReferenceParams = ReferenceParams()
     ccm: CCMParams = CCMParams()
     disturbance: DisturbanceParams = DisturbanceParams()
     drag: DragParams = DragParams()
@@ -143,7 +164,8 @@ def preset(name: str = "paper") -> SimParams:
             preset="acc2026-code",
             controller=ControllerParams(f_b=5.0, a=0.3, error_hold=True),
             ude=UDEParams(allocation="l", start_step=2, zero_initial_momentum=False),
-            attitude=AttitudeParams(staging="per-stage"),
+            attitude=AttitudeParams(staging="per-stage", omega_d_formula="skew"),
+            reference=ReferenceParams(feedforward_staging="zoh"),
             disturbance=DisturbanceParams(noise=NoiseParams(kind="gaussian", scale=0.3)),
         )
     raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESET_NAMES)}")
