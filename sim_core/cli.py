@@ -93,7 +93,37 @@ def build_params(args):
     upd.update(ude=ude, attitude=att, disturbance=dist.model_copy(update={"noise": noise}))
     if args.network_dtype is not None:
         upd["controller"] = p.controller.model_copy(update={"network_dtype": args.network_dtype})
+    if getattr(args, "plant", None):
+        upd["plant"] = parse_plant(args.plant)
     return p.model_copy(update=upd)
+
+
+def parse_plant(items: list[str]):
+    """``PlantParams`` from ``--plant`` items ``physical.m_p=1.69``, ``physical.J=0.1,0.1,0.3``."""
+    from sim_core.params import with_plant, preset
+
+    tree: dict = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"--plant {item!r}: expected KEY=VALUE, e.g. physical.m_p=1.69")
+        parts = key.strip().split(".")
+        node = tree
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise UsageError(f"--plant {key}: {part} is a value, not a group")
+        node[parts[-1]] = _plant_value(text.strip())
+    try:
+        return with_plant(preset(), tree).plant
+    except ValueError as e:
+        raise UsageError(f"--plant {str(e).removeprefix('plant.')}") from None
+
+
+def _plant_value(text: str):
+    if "," in text:
+        return [v.strip() for v in text.strip("[]()").split(",")]
+    return text
 
 
 def _load_model(args):
@@ -237,6 +267,16 @@ def add_parsers(sub) -> None:
     g.add_argument("--noise-uniform", type=_bounded(0.0, 50.0), metavar="S", help="uniform noise S*U(0,1) [N]")
     g.add_argument("--no-noise", action="store_true", help="no stochastic disturbance")
     sp.add_argument("--noise-off-at", type=_bounded(0.0, 1e6), metavar="T", help="switch the noise off at T [s]")
+    sp.add_argument(
+        "--plant",
+        action="append",
+        metavar="KEY=VALUE",
+        help=(
+            "the flown plant apart from the model the controller, reference and UDE use, e.g."
+            " physical.m_p=1.69, physical.m_q, physical.l, physical.J=0.1,0.1,0.3, drag.rho,"
+            " drag.cda_payload, drag.cda_drone (repeatable)"
+        ),
+    )
     sp.add_argument("--x0", metavar="FILE.npy", help="initial state (18,) or (B, 18)")
     sp.add_argument("--batch", type=_bounded(1, 65536, int), default=1, help="scenarios run at once")
     sp.add_argument("--reference", choices=("rk4", "flat"), default="rk4", help="x* by RK4 of the model under k* (as the authors build it) or the exact flat reference")

@@ -90,7 +90,8 @@ class ClosedLoop:
         self.seed = seed
         self.batch = batch
         self.ude_enabled = params.ude.enabled
-        self.disturbances = DisturbanceSet(params.disturbance, params.physical, params.drag, seed=seed)
+        self.plant = self.stepper.plant  # the flown bodies' PhysicalParams (``SimParams.plant``)
+        self.disturbances = DisturbanceSet(params.disturbance, self.plant, params.plant_drag(), seed=seed)
         self.last_record: StepRecord | None = None
         self._gate_cache: dict[tuple, torch.Tensor] = {}
         self.reset(trajectory=trajectory, seed=seed, x0=x0)
@@ -107,13 +108,15 @@ class ClosedLoop:
         reference = ReferenceStream(trajectory, p.physical, p.dt, mode=self.reference_mode)
         if x0 is None:
             x = reference.at(0)[0].expand(self.batch, N_STATE).clone()
+            if self.plant is not p.physical:  # the model's start may not fit the plant's cables
+                check_initial_state(x, p)
         else:
             x = torch.as_tensor(x0, dtype=torch.float64)
             x = x.expand(self.batch, N_STATE).clone() if x.dim() == 1 else x.clone()
             check_initial_state(x, p)
         self.trajectory, self.reference = trajectory, reference
         self.seed = self.seed if seed is None else seed
-        self.disturbances.gen.manual_seed(self.seed)
+        self.disturbances.reseed(self.seed)
         self.batch = B = x.shape[0]
         q, w = _level(B)
         self.state = LoopState(
@@ -194,7 +197,7 @@ class ClosedLoop:
     def _commit(self, s: LoopState, out: StepOut) -> None:
         if not bool(out.ok.all()):  # one check in the common case, all still flying
             for b in torch.nonzero(s.alive & ~out.ok).flatten().tolist():
-                s.reason[b] = domain_reason(out.x_try[b], self.params.physical, s.t + self.params.dt)
+                s.reason[b] = domain_reason(out.x_try[b], self.plant, s.t + self.params.dt)
         s.x, s.q, s.w, s.R_hist = out.x, out.q, out.w, out.R_hist
         s.est = ude.UDEState(out.delta_hat, out.integral, out.delta_T_hat)
         s.alive = out.ok
@@ -205,7 +208,7 @@ class ClosedLoop:
     def snapshot(self, b: int = 0) -> dict:
         """Plain-number view of scenario b for displays: the current state, and the forces of the
         last step. Geometry comes from ``dynamics`` so no caller re-derives it."""
-        s, P = self.state, self.params.physical
+        s, P = self.state, self.plant
         x = s.x[b : b + 1]
         x_ref, _ = self.reference.at(s.i)
         rec = getattr(self, "last_record", None)
@@ -287,10 +290,11 @@ def domain_reason(x: torch.Tensor, p, t: float) -> str:
 
 
 def check_initial_state(x: torch.Tensor, p: SimParams) -> None:
-    """Raise ValueError unless x is (B, 18), finite and inside the model's domain."""
+    """Raise ValueError unless x is (B, 18), finite and inside the flown plant's domain."""
     if x.dim() != 2 or x.shape[-1] != N_STATE:
         raise ValueError(f"initial state must have shape (18,) or (B, 18), got {tuple(x.shape)}")
-    ok = dynamics.in_domain(x, p.physical)
+    plant = p.plant_physical()
+    ok = dynamics.in_domain(x, plant)
     if not bool(ok.all()):
         b = int((~ok).nonzero()[0])
-        raise ValueError(f"initial state {b} is outside the model's domain: {domain_reason(x[b], p.physical, 0.0)}")
+        raise ValueError(f"initial state {b} is outside the model's domain: {domain_reason(x[b], plant, 0.0)}")

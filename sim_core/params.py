@@ -7,7 +7,7 @@ code runs (see ``../shared/SPEC.md`` and ``../shared/reference/README.md``).
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -117,8 +117,42 @@ class DragParams(_Model):
     cda_drone: float = Field(0.04, ge=0, le=10, description="drone drag area Cd*A [m^2]")
 
 
+class PhysicalOverrides(_Model):
+    """The flown plant's masses, cable length and inertia where they differ from the model's."""
+
+    m_p: float | None = Field(None, gt=0, le=100, description="payload mass [kg]")
+    m_q: float | None = Field(None, gt=0, le=100, description="mass of each drone [kg]")
+    l: float | None = Field(None, gt=0, le=20, description="cable length [m]")
+    J: tuple[Annotated[float, Field(gt=0, le=100)], Annotated[float, Field(gt=0, le=100)], Annotated[float, Field(gt=0, le=100)]] | None = Field(
+        None, description="drone inertia diagonal [kg m^2]"
+    )
+
+
+class DragOverrides(_Model):
+    """The flown plant's drag coefficients where they differ from the model's."""
+
+    rho: float | None = Field(None, gt=0, le=10, description="air density [kg/m^3]")
+    cda_payload: float | None = Field(None, ge=0, le=10, description="payload drag area Cd*A [m^2]")
+    cda_drone: float | None = Field(None, ge=0, le=10, description="drone drag area Cd*A [m^2]")
+
+
+class PlantParams(_Model):
+    """What the simulated plant flies with, apart from the nominal model.
+
+    The controller, the reference and the UDE keep ``SimParams.physical`` (the model they were
+    designed on); only the integrated rigid bodies, their drag and the domain check read these.
+    An unset field keeps the nominal value.
+    """
+
+    physical: PhysicalOverrides = PhysicalOverrides()
+    drag: DragOverrides = DragOverrides()
+
+
 class SimParams(_Model):
-    """Everything one closed-loop run needs, except the checkpoint and trajectory."""
+    """Everything one closed-loop run needs, except the checkpoint and trajectory.
+
+    ``plant``: the flown plant's overrides (None: the plant is the model).
+    """
 
     preset: str = "paper"
     dt: float = Field(0.01, gt=0, le=0.1)
@@ -129,6 +163,56 @@ class SimParams(_Model):
     ccm: CCMParams = CCMParams()
     disturbance: DisturbanceParams = DisturbanceParams()
     drag: DragParams = DragParams()
+    plant: PlantParams | None = None
+
+    def plant_physical(self) -> PhysicalParams:
+        """The flown plant's ``PhysicalParams``: the nominal ones with the overrides applied."""
+        return _resolve(self.physical, None if self.plant is None else self.plant.physical)
+
+    def plant_drag(self) -> DragParams:
+        """The flown plant's ``DragParams``."""
+        return _resolve(self.drag, None if self.plant is None else self.plant.drag)
+
+
+def _resolve(nominal: _Model, overrides: _Model | None):
+    upd = {} if overrides is None else overrides.model_dump(exclude_none=True)
+    if not upd:
+        return nominal  # the same object: a run without overrides reads exactly the model
+    return type(nominal).model_validate({**nominal.model_dump(), **upd})
+
+
+def error_line(e, prefix: str = "") -> str:
+    """One line for a pydantic ValidationError: the first problem, named by its field path."""
+    errs = e.errors()
+    first = errs[0]
+    loc = ".".join(str(p) for p in first["loc"] if not (isinstance(p, str) and p.startswith("function-")))
+    where = ".".join(x for x in (prefix, loc) if x)
+    more = f" (and {len(errs) - 1} more)" if len(errs) > 1 else ""
+    msg = first["msg"].removeprefix("Value error, ")
+    if first["type"] == "extra_forbidden":
+        msg = "unknown field"
+    elif first["type"] == "missing" and first["loc"] and isinstance(first["loc"][-1], int):
+        where, msg = where.rsplit(".", 1)[0], "too few values"
+    elif first["type"] == "too_long":
+        msg = "too many values"
+    return f"{where}: {msg}{more}" if where else f"{msg}{more}"
+
+
+def with_plant(params: SimParams, plant: PlantParams | dict | None) -> SimParams:
+    """params flying the plant ``plant`` (overrides, or a dict of them; None keeps params.plant).
+
+    Raises ValueError naming the field for a bad key or an out-of-range value.
+    """
+    if plant is None:
+        return params
+    if not isinstance(plant, PlantParams):
+        from pydantic import ValidationError
+
+        try:
+            plant = PlantParams.model_validate(plant)
+        except ValidationError as e:
+            raise ValueError("plant." + error_line(e)) from None
+    return params.model_copy(update={"plant": plant})
 
 
 def preset(name: str = "paper") -> SimParams:

@@ -16,7 +16,7 @@ from sim_core import assets
 from sim_core.ccm.checkpoint import load_checkpoint
 from sim_core.ccm.model import CCMModel
 from sim_core.closed_loop import ClosedLoop
-from sim_core.params import SimParams, preset
+from sim_core.params import PlantParams, SimParams, preset, with_plant
 from sim_core.reference import ReferenceMode
 from sim_core.traces import Traces
 
@@ -40,6 +40,7 @@ def simulate(
     models_dir: str | os.PathLike | None = None,
     ude: bool | None = None,
     attitude: bool | None = None,
+    plant: PlantParams | dict | None = None,
     batch: int = 1,
     x0: torch.Tensor | None = None,
     seed: int = 0,
@@ -53,12 +54,14 @@ def simulate(
     checkpoint: a loaded model, a checkpoint file, a name in the models folder, or None for
         the folder's default (``ccm_default.pt``).
     ude, attitude: switch the UDE / the attitude loop (None keeps the preset's setting).
+    plant: the flown plant's overrides, e.g. ``{"physical": {"m_p": 1.69}}`` (``PlantParams``);
+        the controller, reference and UDE keep the preset's model.
     batch, x0: B scenarios; x0 (18,) or (B, 18), default the reference's initial state.
     Scenarios that leave the model's domain are frozen and marked in ``Traces.alive`` /
     ``Traces.reason``; the run goes on for the others.
     """
     p = preset(params) if isinstance(params, str) else params
-    p = with_switches(p, ude=ude, attitude=attitude)
+    p = with_plant(with_switches(p, ude=ude, attitude=attitude), plant)
     if isinstance(checkpoint, CCMModel):
         model = checkpoint
     else:

@@ -13,6 +13,12 @@ Shapes: x (B, 18), q (B, 3, 4), w (B, 3, 3), R_hist (B, 2, 3, 3, 3), est_* as ``
 x_ref (18,), k_stages (3, 9) = k* at t_i, t_i + dt/2, t_i + dt, delta (B, 12), gates (4,) =
 [UDE on, UDE updates, omega_d valid, its rate valid] as 0/1.
 
+The flown plant (``SimParams.plant_physical()``) may differ from the model: the rigid bodies
+(payload and cable dynamics, drone weight and inertia) and the domain check use the plant's
+parameters; the controller, the reference, the thrust and torque laws and the UDE use the
+model's, as a real controller would. ``zeta_applied`` is the applied force as the controller
+sees it (the thrust it commands with the model's weight compensation).
+
 The reference's own RK4 step (x*_i -> x*_{i+1}, ``reference.reference_step``) runs here too,
 so that a compiled loop pays one call per step, not two.
 """
@@ -64,9 +70,18 @@ class Stepper:
         self.p = params
         self._ref_step = reference_step(params.physical, params.dt) if integrate_reference else None
         P = params.physical
+        # the controller side (torque law, thrust, UDE) uses the model's J and m_q; the rigid
+        # bodies integrate with the plant's (the same objects when there are no overrides)
+        self.plant = Pp = params.plant_physical()
         self.J = torch.diag(torch.tensor(P.J, dtype=torch.float64))
-        self.J_inv = torch.linalg.inv(self.J)
         self.mg = torch.tensor([0.0, 0.0, -P.m_q * P.g], dtype=torch.float64)  # m_j g_I
+        if Pp is P:
+            self.J_plant, self.mg_plant = self.J, self.mg
+        else:
+            self.J_plant = torch.diag(torch.tensor(Pp.J, dtype=torch.float64))
+            self.mg_plant = torch.tensor([0.0, 0.0, -Pp.m_q * Pp.g], dtype=torch.float64)
+        self.J_plant_inv = torch.linalg.inv(self.J_plant)
+        self._mass_mismatch = Pp.m_q != P.m_q or Pp.g != P.g
 
     def __call__(self, feedback: Controller, alive, x, q, w, R_hist, dh, integ, dT, x_ref, k_stages, delta, gates) -> StepOut:
         p, P, dt = self.p, self.p.physical, self.p.dt
@@ -89,7 +104,7 @@ class Stepper:
         dT_true, dperp_true = ude.effective_disturbance(delta, lvec, P.l)
         perp_hat = ude.perp_estimates(est, lvec, P.l)
         finite = torch.isfinite(q_new).flatten(1).all(-1) & torch.isfinite(w_new).flatten(1).all(-1)
-        ok = alive & dynamics.in_domain(x_new, P) & finite
+        ok = alive & dynamics.in_domain(x_new, self.plant) & finite
         k1, k2, k3 = ok.view(-1, 1), ok.view(-1, 1, 1), ok.view(-1, 1, 1, 1, 1)
         return StepOut(
             ok,
@@ -113,8 +128,19 @@ class Stepper:
         return R_d, f, w_d, wdot_d
 
     def _applied(self, R, f):
-        """zeta_j = R_j e3 f_j + m_j g_I from the drones' rotations R (B, 3, 3, 3): (B, 9)."""
-        return (R[..., :, 2] * f.unsqueeze(-1) + self.mg).flatten(1)
+        """zeta_j = R_j e3 f_j + m_j g_I from the drones' rotations R (B, 3, 3, 3) and thrusts f
+        (B, 3): (plant's (B, 9), model's (B, 9)). The plant feels its own weight; the UDE
+        knows the thrust and assumes the model's weight."""
+        lift = R[..., :, 2] * f.unsqueeze(-1)
+        model = (lift + self.mg).flatten(1)
+        return ((lift + self.mg_plant).flatten(1) if self._mass_mismatch else model), model
+
+    def _plant_force(self, zeta_c):
+        """The commanded force (B, 9) as the plant feels it without an attitude loop: the drone
+        lifts -m_j g_I + zeta_c with the model's m_j, and weighs the plant's."""
+        if not self._mass_mismatch:
+            return zeta_c
+        return zeta_c + (self.mg_plant - self.mg).repeat(3)
 
     def _torque(self, R, w, R_d, w_d, wdot_d):
         a = self.p.attitude
@@ -122,12 +148,13 @@ class Stepper:
 
     def _zoh(self, feedback, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates):
         p, dt = self.p, self.p.dt
-        P, a = p.physical, p.attitude
+        P, a = self.plant, p.attitude
         zeta_nn = feedback(x, x_ref, None) + k_ref
         zeta_c = zeta_nn + comp
         if not a.enabled:
-            k1 = dynamics.xdot(x, zeta_c, delta, P)
-            x_new = rk4(x, dt, lambda y, c: dynamics.xdot(y, zeta_c, delta, P), k1)
+            zeta_p = self._plant_force(zeta_c)
+            k1 = dynamics.xdot(x, zeta_p, delta, P)
+            x_new = rk4(x, dt, lambda y, c: dynamics.xdot(y, zeta_p, delta, P), k1)
             return x_new, q, w, R_hist[:, 0], k1, zeta_nn, zeta_c, zeta_c
         R_d, f, w_d, wdot_d = self._command(zeta_c, R_hist, gates)
 
@@ -136,13 +163,13 @@ class Stepper:
         def deriv(y):
             xs, qs, ws = y
             R = att.quat_to_rot(qs)
-            applied = self._applied(R, f)
+            applied, applied_model = self._applied(R, f)
             if not first_applied:
-                first_applied.append(applied)
+                first_applied.append(applied_model)
             return (
                 dynamics.xdot(xs, applied, delta, P),
                 att.quat_deriv(qs, ws, a.quat_norm_gain),
-                att.rate_deriv(ws, self._torque(R, ws, R_d, w_d, wdot_d), self.J, self.J_inv),
+                att.rate_deriv(ws, self._torque(R, ws, R_d, w_d, wdot_d), self.J_plant, self.J_plant_inv),
             )
 
         y0 = (x, q, w)
@@ -155,7 +182,7 @@ class Stepper:
 
     def _per_stage(self, feedback, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates):
         p, dt = self.p, self.p.dt
-        P, a = p.physical, p.attitude
+        P, a = self.plant, p.attitude
         e = x - x_ref
         first: dict = {}
 
@@ -170,13 +197,14 @@ class Stepper:
                 # the authors' rotation update: torque at the step's start, then RK4 of the rate
                 # with that torque and of the quaternion with the old rate
                 tau = self._torque(att.quat_to_rot(q), w, R_d, w_d, wdot_d)
-                w_new = rk4(w, dt, lambda v, c: att.rate_deriv(v, tau, self.J, self.J_inv))
+                w_new = rk4(w, dt, lambda v, c: att.rate_deriv(v, tau, self.J_plant, self.J_plant_inv))
                 q_new = rk4(q, dt, lambda v, c: att.quat_deriv(v, w, a.quat_norm_gain))
-                applied = self._applied(att.quat_to_rot(q_new), f)
+                applied, applied_model = self._applied(att.quat_to_rot(q_new), f)
             else:
-                R_d, q_new, w_new, applied = R_hist[:, 0], q, w, zeta_c
+                R_d, q_new, w_new = R_hist[:, 0], q, w
+                applied, applied_model = self._plant_force(zeta_c), zeta_c
             if not first:
-                first.update(q=q_new, w=w_new, R_d=R_d, zeta_nn=zeta_nn, zeta_c=zeta_c, applied=applied)
+                first.update(q=q_new, w=w_new, R_d=R_d, zeta_nn=zeta_nn, zeta_c=zeta_c, applied=applied_model)
             return dynamics.xdot(xs, applied, delta, P)
 
         k1 = stage(x)
