@@ -167,23 +167,34 @@ class DrydenTurbulence(_Timed):
         self._gen = torch.Generator().manual_seed(self.seed if self.seed is not None else seed)
         self._state, self._last_t = None, None
 
+    def _filters(self):
+        if self._disc is None:
+            d = self.design()
+            A, Bn, C = wind.state_space(d["sigma"], d["L"], d["V"])
+            # output straight to the inertial frame: (B, 5) @ (5, 3)
+            self._disc = {"A": A, "Bn": Bn, "out": C.T @ d["axes"].T, "S0": wind.stationary_cov_sqrt(A, Bn), "dt": None}
+        return self._disc
+
     def turbulence(self, t: float, batch: int) -> torch.Tensor:
-        """Advance the field to time t; its turbulent part (B, 3) in the inertial frame [m/s]."""
+        """Advance the field to time t; its turbulent part (B, 3) in the inertial frame [m/s].
+
+        The first call (and the first after ``restart`` or a change of B) draws the filters'
+        state from their steady state; later calls advance it by the time since the last.
+        """
         if self._gen is None:
             self.restart(0)
-        d = self.design()
-        A, Bn, C = wind.state_space(d["sigma"], d["L"], d["V"])
+        f = self._filters()
         if self._state is None or self._state.shape[0] != batch:
-            S0 = wind.stationary_cov_sqrt(A, Bn)
-            self._state = torch.randn(batch, 5, generator=self._gen, dtype=torch.float64) @ S0.T
+            self._state = torch.randn(batch, 5, generator=self._gen, dtype=torch.float64) @ f["S0"].T
         elif t > self._last_t:
             dt = t - self._last_t
-            if self._disc is None or abs(self._disc[0] - dt) > 1e-12:
-                self._disc = (dt, *wind.discretize(A, Bn, dt))
-            _, Ad, S = self._disc
-            self._state = self._state @ Ad.T + torch.randn(batch, 5, generator=self._gen, dtype=torch.float64) @ S.T
+            if f["dt"] is None or abs(f["dt"] - dt) > 1e-9 * dt:
+                f["dt"] = dt
+                f["Ad"], f["S"] = wind.discretize(f["A"], f["Bn"], dt)
+            noise = torch.randn(batch, 5, generator=self._gen, dtype=torch.float64)
+            self._state = self._state @ f["Ad"].T + noise @ f["S"].T
         self._last_t = t
-        return (self._state @ C.T) @ d["axes"].T
+        return self._state @ f["out"]
 
     def air_velocity(self, t, x, gen):
         v = torch.tensor(self.mean_wind, dtype=x.dtype) + self.turbulence(t, x.shape[0]).to(x.dtype)
