@@ -1,5 +1,5 @@
-"""Where the shipped data lies: the models folder (checkpoints and their cards) and the scene's
-meshes. The one place that locates them, for the CLI, the service and the Python API.
+"""Where the shipped data lies: the models folder (checkpoints and their cards), the scenario
+files and the scene's meshes. The one place that locates them, for the CLI, the service and the Python API.
 
 The models folder is, in order:
 1. an explicit ``models_dir`` (``--models-dir`` on the command line),
@@ -22,7 +22,7 @@ _ROOT = Path(__file__).resolve().parents[1]  # the checkout, or site-packages wh
 
 
 def _shipped(name: str) -> Path:
-    """``name`` (models or web_assets) beside the code in a checkout, else inside the wheel."""
+    """``name`` (models, scenarios or web_assets) beside the code in a checkout, else inside the wheel."""
     for folder in (_ROOT / name, _ROOT / "slungsim" / name):
         if folder.is_dir():
             return folder
@@ -32,6 +32,11 @@ def _shipped(name: str) -> Path:
 def shipped_models_dir() -> Path:
     """The folder of the checkpoints that ship with slungsim."""
     return _shipped("models")
+
+
+def scenarios_dir() -> Path:
+    """The folder of the shipped scenario files (``scenarios/``)."""
+    return _shipped("scenarios")
 
 
 def web_assets_dir() -> Path:
@@ -75,4 +80,23 @@ def checkpoint_path(name_or_path: str | os.PathLike | None, models: Path | None 
     raise FileNotFoundError(
         f"no checkpoint file {str(name_or_path)!r}: not a path here, and not in the models folder "
         f"{str(folder)!r} (available: {known})"
+    )
+
+
+SCENARIO_SUFFIXES = (".yaml", ".yml", ".json")
+
+
+def scenario_path(name_or_path: str | os.PathLike) -> Path:
+    """The scenario file a user means: an existing path as given, else a bare name among the
+    shipped scenarios ('.yaml' tried when there is no suffix). Raises FileNotFoundError."""
+    given = Path(name_or_path).expanduser()
+    if given.exists() or given.name != str(name_or_path):
+        return given
+    folder = scenarios_dir()
+    for name in [given.name] if given.suffix else [given.name + s for s in SCENARIO_SUFFIXES]:
+        if (folder / name).is_file():
+            return folder / name
+    known = ", ".join(sorted(p.stem for p in folder.glob("*") if p.suffix in SCENARIO_SUFFIXES)) or "none"
+    raise FileNotFoundError(
+        f"no scenario file {str(name_or_path)!r}: not a path here, and not a shipped scenario (available: {known})"
     )

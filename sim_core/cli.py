@@ -160,29 +160,61 @@ def summarize(tr: dict, steps_per_s: float, alive, reasons) -> dict:
     }
 
 
+# what a scenario file decides; with --scenario these options are refused, not ignored
+_SCENARIO_OWNS = (
+    "trajectory", "dt", "preset", "checkpoint", "seed", "ude", "attitude", "disturbance", "noise_std",
+    "noise_uniform", "no_noise", "noise_off_at", "x0", "batch", "reference", "network_dtype", "plant",
+)
+
+
+def _run_scenario(args):
+    from sim_core.assets import scenario_path
+    from sim_core.scenario import ScenarioError, load_scenario, run_scenario
+
+    given = [k for k in _SCENARIO_OWNS if getattr(args, k) != args._defaults[k]]
+    if given:
+        raise UsageError(f"--{given[0].replace('_', '-')}: set by the scenario file; edit {args.scenario} instead")
+    try:
+        sc = load_scenario(scenario_path(args.scenario))
+        traces, log = run_scenario(sc, duration=args.duration, models_dir=getattr(args, "models_dir", None), progress=not args.quiet)
+    except (ScenarioError, FileNotFoundError, NotADirectoryError) as e:
+        raise UsageError(str(e)) from None
+    meta = {**sc.params().model_dump(), "scenario": sc.model_dump(mode="json")}
+    meta["events_applied"] = [{"step": e.step, "t": e.t, "what": e.what} for e in log]
+    for e in log:
+        if not args.quiet and e.what.startswith("pause"):
+            print(f"t = {e.t:.2f} s: {e.what}", file=sys.stderr)
+    return traces, sc.params(), meta, f"scenario {sc.name or args.scenario}"
+
+
 def cmd_simulate(args) -> int:
     from sim_core.run import simulate
     from sim_core.traces import SIGNALS
 
-    params = build_params(args)
-    model, _ = _load_model(args)
-    x0 = _load_x0(args.x0)
     t0 = time.perf_counter()
-    traces = simulate(
-        args.trajectory, duration=args.duration, params=params, checkpoint=model, batch=args.batch, x0=x0,
-        seed=args.seed, reference=args.reference, progress=not args.quiet,
-    )
+    if args.scenario:
+        traces, params, meta, title = _run_scenario(args)
+    else:
+        params = build_params(args)
+        model, _ = _load_model(args)
+        x0 = _load_x0(args.x0)
+        t0 = time.perf_counter()
+        traces = simulate(
+            args.trajectory, duration=63.0 if args.duration is None else args.duration, params=params, checkpoint=model,
+            batch=args.batch, x0=x0, seed=args.seed, reference=args.reference, progress=not args.quiet,
+        )
+        meta, title = params.model_dump(), f"{args.trajectory}, preset {args.preset}"
     rate = traces.count / (time.perf_counter() - t0)
     tr = traces.to_npz_dict()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(args.out, **tr, alive=traces.alive.numpy(), meta=json.dumps(params.model_dump()))
+    np.savez_compressed(args.out, **tr, alive=traces.alive.numpy(), meta=json.dumps(meta))
     if args.csv:
         _write_csv(args.csv, tr, SIGNALS)
     if args.plot:
         from sim_core.plots import plot_runs
 
         label = f"UDE {'on' if params.ude.enabled else 'off'}"
-        plot_runs({label: tr}, args.plot, title=f"{args.trajectory}, preset {args.preset}")
+        plot_runs({label: tr}, args.plot, title=title)
     summary = summarize(tr, rate, traces.alive.numpy(), traces.reason)
     print(json.dumps(summary))
     if summary["diverged"]:
@@ -256,7 +288,12 @@ def add_parsers(sub) -> None:
     """Register ``simulate``, ``paper`` and ``bench`` on an argparse subparsers object."""
     sp = sub.add_parser("simulate", help="run the closed loop headless and write traces", description="Run the closed loop headless; write traces.npz (and CSV, plot) and print a JSON summary.")
     sp.add_argument("--trajectory", choices=TRAJECTORIES, default="figure8")
-    sp.add_argument("--duration", type=_bounded(0.01, 3600.0), default=63.0, help="seconds (default 63)")
+    sp.add_argument(
+        "--scenario",
+        metavar="FILE",
+        help="fly a scenario file (.yaml, .yml or .json), or a shipped one by name (e.g. wind_ramp): it sets the run and its events",
+    )
+    sp.add_argument("--duration", type=_bounded(0.01, 3600.0), default=None, help="seconds (default 63; with --scenario: cut it short)")
     sp.add_argument("--dt", type=_bounded(1e-4, 0.05), default=0.01, help="step [s] (default 0.01)")
     _add_sim_args(sp)
     sp.add_argument("--ude", action=argparse.BooleanOptionalAction, default=True, help="UDE compensation (default on)")
@@ -289,7 +326,7 @@ def add_parsers(sub) -> None:
     sp.add_argument("--csv", metavar="traces.csv")
     sp.add_argument("--plot", metavar="fig.png")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
-    sp.set_defaults(func=cmd_simulate)
+    sp.set_defaults(func=cmd_simulate, _defaults={k: sp.get_default(k) for k in _SCENARIO_OWNS})
 
     pp = sub.add_parser("paper", help="the paper's figure-8 experiment, UDE on vs off", description="Run the paper's figure-8 experiment (63 s, delta_c + 0.3 U(0,1) noise until 31.5 s) with the UDE on and off.")
     pp.add_argument("--checkpoint", metavar="PATH|NAME", help="checkpoint file or name in the models folder (default: ccm_default.pt)")

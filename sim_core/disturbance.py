@@ -305,6 +305,7 @@ class DisturbanceSet:
         self.items: dict[int, Disturbance] = {}
         self._ids = itertools.count(1)
         self.seed = seed
+        self.noise_enabled = True  # the base noise's switch; what was added is not affected
         self.gen = torch.Generator().manual_seed(seed)
         self._constant = torch.tensor(base.constant, dtype=torch.float64)
 
@@ -341,7 +342,7 @@ class DisturbanceSet:
         """(delta (B, 12), air velocity at the bodies (B, 4, 3) or None) at time t for states x (B, 18)."""
         B = x.shape[0]
         n = self.base.noise
-        if n.kind != "none" and (n.off_at is None or t < n.off_at):
+        if self.noise_enabled and n.kind != "none" and (n.off_at is None or t < n.off_at):
             delta = noise_sample(n, (B, N_DIST), self.gen, x.dtype).add_(self._constant)
         else:
             delta = self._constant.to(x.dtype).expand(B, N_DIST).clone()

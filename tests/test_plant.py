@@ -83,24 +83,26 @@ def test_bad_overrides_name_the_field(bad, where):
     assert str(e.value) == where
 
 
-def test_cli_plant_errors_are_one_line(tmp_path):
-    def run(*args):
-        return subprocess.run(
-            [sys.executable, "-m", "slungsim", "simulate", "--duration", "0.05", "--quiet", "--out", str(tmp_path / "t.npz"), *args],
-            capture_output=True, text=True, timeout=300, cwd=REPO,
-        )
+def test_cli_plant(tmp_path, capsys):
+    from slungsim.cli import main
 
-    ok = run("--plant", "physical.m_p=1.69", "--plant", "drag.cda_payload=0.05")
+    args = ["simulate", "--duration", "0.05", "--quiet", "--out", str(tmp_path / "t.npz")]
+    ok = subprocess.run(
+        [sys.executable, "-m", "slungsim", *args, "--plant", "physical.m_p=1.69", "--plant", "drag.cda_payload=0.05"],
+        capture_output=True, text=True, timeout=300, cwd=REPO,
+    )
     assert ok.returncode == 0, ok.stderr
     meta = np.load(tmp_path / "t.npz")["meta"]
     assert '"m_p": 1.69' in str(meta) and '"cda_payload": 0.05' in str(meta)
     for arg, msg in [
         ("physical.mass=2", "--plant physical.mass: unknown field"),
         ("physical.l=50", "--plant physical.l: Input should be less than or equal to 20"),
+        ("physical.J=1,2", "--plant physical.J: too few values"),
         ("physical.m_p", "expected KEY=VALUE"),
     ]:
-        r = run("--plant", arg)
-        assert r.returncode == 2 and msg in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        code = main([*args, "--plant", arg])
+        err = capsys.readouterr().err
+        assert code == 2 and msg in err and len(err.strip().splitlines()) == 1, err
 
 
 def test_python_api_takes_a_plant(model):

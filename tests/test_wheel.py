@@ -37,6 +37,7 @@ def installed(tmp_path_factory) -> Path:
     (wheel,) = (root / "dist").glob("slungsim-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     assert {"slungsim/models/ccm_default.pt", "slungsim/models/ccm_default.json", "slungsim/web_assets/quadrotor.obj"} <= set(names)
+    assert {f"slungsim/scenarios/{p.name}" for p in (REPO / "scenarios").glob("*.yaml")} <= set(names)
     assert not [n for n in names if n.startswith("tests/")]
     venv = root / "venv"
     _run([sys.executable, "-m", "venv", "--without-pip", venv], cwd=root)
@@ -61,6 +62,8 @@ def test_simulate_and_certify_from_the_wheel(installed, tmp_path):
     r = _run([installed / "slungsim", "simulate", "--duration", "1", "--out", "o.npz", "--quiet"], cwd=tmp_path)
     summary = json.loads(r.stdout.strip().splitlines()[-1])
     assert summary["diverged"] == 0 and (tmp_path / "o.npz").is_file()
+    r = _run([installed / "slungsim", "simulate", "--scenario", "wind_ramp", "--duration", "1", "--out", "s.npz", "--quiet"], cwd=tmp_path)
+    assert json.loads(r.stdout.strip().splitlines()[-1])["diverged"] == 0
     r = _run([installed / "slungsim", "certify", "ccm_default.pt", "--samples", "256", "--json"], cwd=tmp_path)
     report = json.loads(r.stdout)
     assert report["training_distribution"]["n"] == 256 and report["checkpoint"]["name"] == "ccm_default.pt"

@@ -1,0 +1,307 @@
+"""A scenario is a document: the run (trajectory, preset, seed, duration, start, plant) and a
+timeline of events at sim times. JSON or YAML; ``load_scenario`` reads it, ``run_scenario``
+flies it headless.
+
+Events apply between steps, before the step whose time they name (the step i nearest to
+``at / dt``), exactly where a live command lands: ``apply_event`` is the one function that
+changes a ``ClosedLoop`` for an event, for headless runs and the live service alike.
+
+    >>> sc = Scenario.model_validate({"duration": 5, "events": [{"at": 2, "action": "ude", "enabled": False}]})
+    >>> tr, log = run_scenario(sc)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Literal, Union
+
+import torch
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from sim_core import assets
+from sim_core.disturbance import AnyDisturbance
+from sim_core.params import PRESET_NAMES, PlantParams, SimParams, error_line, preset, with_plant
+from sim_core.reference import TRAJECTORIES, ReferenceStream
+from sim_core.state import N_STATE
+
+_Name = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+_State = Annotated[tuple[float, ...], Field(min_length=N_STATE, max_length=N_STATE)]
+MAX_DURATION_S = 3600.0
+
+
+class _Doc(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class _Event(_Doc):
+    at: float = Field(ge=0, le=MAX_DURATION_S, description="sim time it takes effect [s]")
+
+
+class AddDisturbance(_Event):
+    """Add a disturbance under ``name``; its ``start_t`` counts from the event (0: at once)."""
+
+    action: Literal["add"] = "add"
+    name: _Name
+    disturbance: AnyDisturbance
+
+
+class RemoveDisturbance(_Event):
+    action: Literal["remove"] = "remove"
+    name: _Name
+
+
+class SetUDE(_Event):
+    action: Literal["ude"] = "ude"
+    enabled: bool
+
+
+class SetNoise(_Event):
+    """Switch the preset's noise on or off (added noise items keep their own timing)."""
+
+    action: Literal["noise"] = "noise"
+    enabled: bool
+
+
+class SwapCheckpoint(_Event):
+    """Fly another checkpoint from here on: a name in the models folder (``assets.checkpoint_path``)."""
+
+    action: Literal["checkpoint"] = "checkpoint"
+    name: Annotated[str, Field(min_length=1, max_length=255)]
+
+
+class Pause(_Event):
+    """A marker only: a live run may pause here, a headless run notes it and flies on."""
+
+    action: Literal["pause"] = "pause"
+    note: str = Field("", max_length=500)
+
+
+Event = Annotated[Union[AddDisturbance, RemoveDisturbance, SetUDE, SetNoise, SwapCheckpoint, Pause], Field(discriminator="action")]
+
+
+class InitialState(_Doc):
+    """Where the run starts: ``x0`` (18) as given, or the reference's start plus ``error`` (18)."""
+
+    x0: _State | None = None
+    error: _State | None = None
+
+    @model_validator(mode="after")
+    def _one(self):
+        if (self.x0 is None) == (self.error is None):
+            raise ValueError("give exactly one of x0 or error")
+        return self
+
+
+class Scenario(_Doc):
+    """One headless or live run as a document."""
+
+    name: str = Field("", max_length=120)
+    description: str = Field("", max_length=4000)
+    trajectory: Literal[TRAJECTORIES] = "figure8"  # type: ignore[valid-type]
+    preset: Literal[PRESET_NAMES] = "paper"  # type: ignore[valid-type]
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    duration: float = Field(gt=0, le=MAX_DURATION_S, description="sim time flown [s]")
+    checkpoint: str | None = Field(None, max_length=255, description="name in the models folder; None: the default")
+    ude: bool | None = Field(None, description="UDE at the start; None: the preset's")
+    noise: bool = Field(True, description="the preset's noise at the start")
+    reference: Literal["rk4", "flat"] = "rk4"
+    initial: InitialState | None = None
+    plant: PlantParams | None = None
+    events: list[Event] = Field(default_factory=list, max_length=10000)
+
+    @model_validator(mode="after")
+    def _timeline(self):
+        names: set[str] = set()
+        for k, ev in sorted(enumerate(self.events), key=lambda ke: ke[1].at):
+            if ev.at > self.duration:
+                raise _field_error(f"events.{k}.at", f"{ev.at} s is past the duration ({self.duration} s)")
+            if isinstance(ev, AddDisturbance):
+                if ev.name in names:
+                    raise _field_error(f"events.{k}.name", f"{ev.name!r} is already active at {ev.at} s")
+                names.add(ev.name)
+            elif isinstance(ev, RemoveDisturbance):
+                if ev.name not in names:
+                    raise _field_error(f"events.{k}.name", f"no disturbance {ev.name!r} is active at {ev.at} s")
+                names.discard(ev.name)
+        return self
+
+    def params(self) -> SimParams:
+        """The run's SimParams: the preset, the UDE switch, the plant."""
+        p = preset(self.preset)
+        if self.ude is not None:
+            p = p.model_copy(update={"ude": p.ude.model_copy(update={"enabled": self.ude})})
+        return with_plant(p, self.plant)
+
+    def timeline(self, dt: float) -> list[tuple[int, Event]]:
+        """(step index, event) in the order they apply; a stable sort keeps same-time events in document order."""
+        return sorted(((round(ev.at / dt), ev) for ev in self.events), key=lambda ie: ie[0])
+
+
+class _FieldError(ValueError):
+    pass
+
+
+def _field_error(where: str, msg: str) -> ValueError:
+    return _FieldError(f"{where}: {msg}")
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be read or flown; the message is one line naming the field."""
+
+
+def load_scenario(path: str | os.PathLike) -> Scenario:
+    """Read a scenario from a .json, .yaml or .yml file; ScenarioError (one line) if it is bad."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ScenarioError(f"scenario {str(path)!r}: {e.strerror or e}") from None
+    return parse_scenario(text, source=str(path), yaml_syntax=path.suffix.lower() in (".yaml", ".yml"))
+
+
+def parse_scenario(text: str, *, source: str = "scenario", yaml_syntax: bool = True) -> Scenario:
+    """A scenario from its text (YAML, a superset of JSON, unless ``yaml_syntax`` is False)."""
+    try:
+        if yaml_syntax:
+            import yaml
+
+            doc = yaml.safe_load(text)
+        else:
+            doc = json.loads(text)
+    except Exception as e:  # noqa: BLE001 (yaml and json raise several kinds; all mean "unreadable")
+        mark = getattr(e, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark is not None else f" line {e.lineno}" if hasattr(e, "lineno") else ""
+        raise ScenarioError(f"{source}:{where} not valid {'YAML' if yaml_syntax else 'JSON'} ({getattr(e, 'problem', None) or type(e).__name__})") from None
+    if not isinstance(doc, dict):
+        raise ScenarioError(f"{source}: a scenario is a mapping of fields, got {type(doc).__name__}")
+    try:
+        return Scenario.model_validate(doc)
+    except ValidationError as e:
+        raise ScenarioError(f"{source}: {error_line(e)}") from None
+
+
+# ----- applying events -----
+
+
+@dataclass
+class EventContext:
+    """What events refer to by name: the ids of added disturbances and the loaded checkpoints."""
+
+    models_dir: Path | None = None
+    ids: dict[str, int] = field(default_factory=dict)
+    models: dict[str, object] = field(default_factory=dict)  # name -> CCMModel, loaded once
+
+    def model(self, name: str):
+        if name not in self.models:
+            from sim_core.ccm.checkpoint import load_checkpoint
+
+            self.models[name] = load_checkpoint(assets.checkpoint_path(name, self.models_dir or assets.models_dir()))[0]
+        return self.models[name]
+
+
+def apply_event(loop, event, ctx: EventContext) -> str:
+    """Change ``loop`` (a ``ClosedLoop``) as ``event`` says, between steps; returns a one-line
+    description. Added disturbances start at the loop's current time plus their start_t."""
+    t = loop.state.t
+    if isinstance(event, AddDisturbance):
+        d = event.disturbance
+        ctx.ids[event.name] = loop.disturbances.add(d.model_copy(update={"start_t": d.start_t + t}))
+        return f"add {event.name} ({d.kind})"
+    if isinstance(event, RemoveDisturbance):
+        i = ctx.ids.pop(event.name, None)
+        loop.disturbances.remove(i) if i is not None else None  # an expired one is already gone
+        return f"remove {event.name}"
+    if isinstance(event, SetUDE):
+        loop.set_ude(event.enabled)
+        return f"UDE {'on' if event.enabled else 'off'}"
+    if isinstance(event, SetNoise):
+        loop.disturbances.noise_enabled = event.enabled
+        return f"noise {'on' if event.enabled else 'off'}"
+    if isinstance(event, SwapCheckpoint):
+        loop.set_model(ctx.model(event.name))
+        return f"checkpoint {event.name}"
+    if isinstance(event, Pause):
+        return f"pause {event.note}".rstrip()
+    raise TypeError(f"not a scenario event: {type(event).__name__}")
+
+
+# ----- flying a scenario headless -----
+
+
+@dataclass
+class LoggedEvent:
+    step: int
+    t: float
+    event: Event
+    what: str
+
+
+def initial_state(sc: Scenario, params: SimParams) -> torch.Tensor | None:
+    """x0 (18,) for the scenario's ``initial``, or None for the reference's start."""
+    if sc.initial is None:
+        return None
+    if sc.initial.x0 is not None:
+        return torch.tensor(sc.initial.x0, dtype=torch.float64)
+    start = ReferenceStream(sc.trajectory, params.physical, params.dt, mode=sc.reference).at(0)[0]
+    return start + torch.tensor(sc.initial.error, dtype=torch.float64)
+
+
+def build_loop(sc: Scenario, *, models_dir=None, compile: bool = False, params: SimParams | None = None):
+    """(ClosedLoop at t = 0, EventContext) for the scenario; every checkpoint it names is loaded
+    first, so a missing one fails before anything flies. Raises ScenarioError."""
+    from sim_core.closed_loop import ClosedLoop
+
+    p = params if params is not None else sc.params()
+    ctx = EventContext(models_dir=assets.models_dir(models_dir))
+    try:
+        model = ctx.model(sc.checkpoint) if sc.checkpoint is not None else _default_model(ctx)
+        for ev in sc.events:
+            if isinstance(ev, SwapCheckpoint):
+                ctx.model(ev.name)
+    except (FileNotFoundError, ValueError) as e:
+        raise ScenarioError(str(e).splitlines()[0]) from None
+    try:
+        loop = ClosedLoop(p, model, trajectory=sc.trajectory, x0=initial_state(sc, p), seed=sc.seed, reference_mode=sc.reference, compile=compile)
+    except ValueError as e:
+        raise ScenarioError(f"initial: {e}") from None
+    loop.disturbances.noise_enabled = sc.noise
+    return loop, ctx
+
+
+def _default_model(ctx: EventContext):
+    from sim_core.ccm.checkpoint import load_checkpoint
+
+    return load_checkpoint(assets.checkpoint_path(None, ctx.models_dir))[0]
+
+
+def run_scenario(
+    sc: Scenario, *, duration: float | None = None, models_dir=None, compile: bool = False, progress: bool = False
+):
+    """Fly the scenario headless: (Traces, [LoggedEvent]). ``duration`` cuts it short (events
+    past it do not apply)."""
+    from sim_core.traces import Traces
+
+    loop, ctx = build_loop(sc, models_dir=models_dir, compile=compile)
+    dt = loop.params.dt
+    T = sc.duration if duration is None else min(duration, sc.duration)
+    n = int(round(T / dt))
+    pending = [ie for ie in sc.timeline(dt) if ie[0] <= n]
+    log: list[LoggedEvent] = []
+    tr = Traces(n, loop.batch)
+    it = range(n)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc=f"scenario {sc.name or sc.trajectory}", unit="step", mininterval=0.5)
+    k = 0
+    for i in it:
+        while k < len(pending) and pending[k][0] == i:
+            log.append(LoggedEvent(i, loop.state.t, pending[k][1], apply_event(loop, pending[k][1], ctx)))
+            k += 1
+        tr.append(loop.step())
+    tr.alive = loop.state.alive.clone()
+    tr.reason = list(loop.state.reason)
+    return tr, log
