@@ -8,6 +8,7 @@ would catch a stale graph after a change that guard filtering let through.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from sim_core.ccm.checkpoint import load_checkpoint
@@ -70,3 +71,24 @@ def test_float32_networks_fly_like_float64():
         assert runs[dtype]["x"].dtype == np.float64
     dev = np.abs(runs["float32"]["x"][:, :3] - runs["float64"]["x"][:, :3]).max()
     assert 0 < dev < 1e-5, f"payload paths differ by {dev:.2e} m over 10 s"
+
+
+@pytest.mark.slow  # a second compile, ~60 s
+def test_compiled_flies_a_plant_apart_from_the_model():
+    from sim_core.disturbance import DrydenTurbulence
+    from sim_core.params import with_plant
+
+    default, _ = load_checkpoint(DEFAULT)
+    p = preset("paper")
+    p = p.model_copy(update={"controller": p.controller.model_copy(update={"network_dtype": "float64"})})
+    p = with_plant(p, {"physical": {"m_p": 1.69, "m_q": 1.6, "l": 1.05, "J": (0.12, 0.11, 0.32)}, "drag": {"cda_drone": 0.06}})
+    eager = ClosedLoop(p, default, trajectory="figure8", seed=3)
+    comp = ClosedLoop(p, default, trajectory="figure8", seed=3, compile=True)
+    nominal = ClosedLoop(p.model_copy(update={"plant": None}), default, trajectory="figure8", seed=3)
+    for cl in (eager, comp, nominal):
+        cl.disturbances.add(DrydenTurbulence(mean_wind=(4.0, 1.0, 0.0), wind_speed_20ft=8.0))
+    for _ in range(40):
+        eager.step(), comp.step(), nominal.step()
+    worst = float((_states(eager) - _states(comp)).abs().max())
+    assert worst < 1e-8, f"compiled and eager states differ by {worst:.2e}"
+    assert float((_states(eager) - _states(nominal)).abs().max()) > 1e-3  # the plant is flown
