@@ -1,4 +1,4 @@
-"""``simulate``, ``paper`` and ``bench``: the headless subcommands of ``slungsim``.
+"""``simulate``, ``replay``, ``paper`` and ``bench``: the headless subcommands of ``slungsim``.
 
 ``add_parsers(subparsers)`` registers them; ``slungsim.cli`` builds the whole command line.
 Every failure the user can cause ends in one line on stderr and a non-zero exit.
@@ -176,7 +176,14 @@ def _run_scenario(args):
         raise UsageError(f"--{given[0].replace('_', '-')}: set by the scenario file; edit {args.scenario} instead")
     try:
         sc = load_scenario(scenario_path(args.scenario))
-        traces, log = run_scenario(sc, duration=args.duration, models_dir=getattr(args, "models_dir", None), progress=not args.quiet)
+        if args.record:
+            from sim_core.recording import record_scenario
+
+            traces, log, rec = record_scenario(sc, duration=args.duration, models_dir=args.models_dir, progress=not args.quiet)
+            Path(args.record).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.record).write_text(rec.model_dump_json(indent=1, exclude_defaults=False) + "\n")
+        else:
+            traces, log = run_scenario(sc, duration=args.duration, models_dir=args.models_dir, progress=not args.quiet)
     except (ScenarioError, FileNotFoundError, NotADirectoryError) as e:
         raise UsageError(str(e)) from None
     meta = {**sc.params().model_dump(), "scenario": sc.model_dump(mode="json")}
@@ -192,6 +199,8 @@ def cmd_simulate(args) -> int:
     from sim_core.traces import SIGNALS
 
     t0 = time.perf_counter()
+    if args.record and not args.scenario:
+        raise UsageError("--record needs --scenario (a recording is a scenario and its commands)")
     if args.scenario:
         traces, params, meta, title = _run_scenario(args)
     else:
@@ -221,6 +230,46 @@ def cmd_simulate(args) -> int:
         print(f"warning: {summary['diverged']} scenario(s) left the model's domain: {summary['reasons'][0]}", file=sys.stderr)
         return 3
     return 0
+
+
+def cmd_replay(args) -> int:
+    """Fly a recording again headless and write its traces."""
+    from sim_core.recording import load_recording, replay
+    from sim_core.scenario import ScenarioError
+
+    try:
+        rec = load_recording(args.recording)
+        t0 = time.perf_counter()
+        traces, log = replay(rec, models_dir=args.models_dir, progress=not args.quiet)
+    except (ScenarioError, FileNotFoundError, NotADirectoryError) as e:
+        raise UsageError(str(e)) from None
+    rate = traces.count / (time.perf_counter() - t0)
+    tr = traces.to_npz_dict()
+    meta = {**rec.scenario.params().model_dump(), "scenario": rec.scenario.model_dump(mode="json"), "replayed": True}
+    meta["events_applied"] = [{"step": e.step, "t": e.t, "what": e.what} for e in log]
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(args.out, **tr, alive=traces.alive.numpy(), meta=json.dumps(meta))
+    summary = summarize(tr, rate, traces.alive.numpy(), traces.reason)
+    code = 0
+    if args.compare:
+        try:
+            x0 = np.load(args.compare, allow_pickle=False)["x"]
+        except (OSError, ValueError, KeyError) as e:
+            raise UsageError(f"--compare {args.compare}: cannot read its x ({str(e).splitlines()[0][:120]})") from None
+        if x0.shape != tr["x"].shape:
+            raise UsageError(f"--compare {args.compare}: x has shape {x0.shape}, the replay {tr['x'].shape}")
+        summary["max_abs_dx"] = float(np.nanmax(np.abs(x0 - tr["x"]))) if x0.size else 0.0
+        code = 0 if summary["max_abs_dx"] == 0 and np.array_equal(np.isnan(x0), np.isnan(tr["x"])) else 4
+    if rec.code_version != (now := _code_version()):
+        print(f"note: recorded with {rec.code_version}, replayed with {now}", file=sys.stderr)
+    print(json.dumps(summary))
+    return code
+
+
+def _code_version() -> str:
+    from sim_core.recording import code_version
+
+    return code_version()
 
 
 def _write_csv(path: str, tr: dict, signals: dict) -> None:
@@ -285,7 +334,7 @@ def _add_sim_args(sp: argparse.ArgumentParser) -> None:
 
 
 def add_parsers(sub) -> None:
-    """Register ``simulate``, ``paper`` and ``bench`` on an argparse subparsers object."""
+    """Register ``simulate``, ``replay``, ``paper`` and ``bench`` on an argparse subparsers object."""
     sp = sub.add_parser("simulate", help="run the closed loop headless and write traces", description="Run the closed loop headless; write traces.npz (and CSV, plot) and print a JSON summary.")
     sp.add_argument("--trajectory", choices=TRAJECTORIES, default="figure8")
     sp.add_argument(
@@ -323,10 +372,23 @@ def add_parsers(sub) -> None:
         help="precision of the flown networks (default: the preset's, float32; the rest of the loop is float64)",
     )
     sp.add_argument("--out", required=True, metavar="traces.npz")
+    sp.add_argument("--record", metavar="recording.json", help="with --scenario: also write the run's recording (slungsim replay re-runs it)")
     sp.add_argument("--csv", metavar="traces.csv")
     sp.add_argument("--plot", metavar="fig.png")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=cmd_simulate, _defaults={k: sp.get_default(k) for k in _SCENARIO_OWNS})
+
+    rp = sub.add_parser(
+        "replay",
+        help="fly a recording again, bit for bit",
+        description="Fly a recording (slungsim simulate --scenario FILE --record REC) again headless; write traces.npz and print a JSON summary. Refused unless the models folder holds every checkpoint it flew, by sha256.",
+    )
+    rp.add_argument("recording", metavar="RECORDING.json")
+    add_models_dir_arg(rp)
+    rp.add_argument("--out", required=True, metavar="traces.npz")
+    rp.add_argument("--compare", metavar="ORIGINAL.npz", help="report max |dx| against the original run's traces (exit 4 unless 0)")
+    rp.add_argument("--quiet", action="store_true", help="no progress bar")
+    rp.set_defaults(func=cmd_replay)
 
     pp = sub.add_parser("paper", help="the paper's figure-8 experiment, UDE on vs off", description="Run the paper's figure-8 experiment (63 s, delta_c + 0.3 U(0,1) noise until 31.5 s) with the UDE on and off.")
     pp.add_argument("--checkpoint", metavar="PATH|NAME", help="checkpoint file or name in the models folder (default: ccm_default.pt)")

@@ -37,7 +37,7 @@ class _Doc(BaseModel):
 
 
 class _Event(_Doc):
-    at: float = Field(ge=0, le=MAX_DURATION_S, description="sim time it takes effect [s]")
+    at: float = Field(ge=0, le=1e7, description="sim time it takes effect [s]")
 
 
 class AddDisturbance(_Event):
@@ -193,13 +193,18 @@ class EventContext:
     models_dir: Path | None = None
     ids: dict[str, int] = field(default_factory=dict)
     models: dict[str, object] = field(default_factory=dict)  # name -> CCMModel, loaded once
+    files: dict[str, tuple[str, str]] = field(default_factory=dict)  # name -> (file name, sha256)
 
-    def model(self, name: str):
-        if name not in self.models:
+    def model(self, name: str | None):
+        """The CCMModel a checkpoint name means (None: the folder's default), loaded once."""
+        key = "" if name is None else name
+        if key not in self.models:
             from sim_core.ccm.checkpoint import load_checkpoint
 
-            self.models[name] = load_checkpoint(assets.checkpoint_path(name, self.models_dir or assets.models_dir()))[0]
-        return self.models[name]
+            path = assets.checkpoint_path(name, self.models_dir or assets.models_dir())
+            self.models[key], info = load_checkpoint(path)
+            self.files[key] = (path.name, info["sha256"])
+        return self.models[key]
 
 
 def apply_event(loop, event, ctx: EventContext) -> str:
@@ -257,7 +262,7 @@ def build_loop(sc: Scenario, *, models_dir=None, compile: bool = False, params: 
     p = params if params is not None else sc.params()
     ctx = EventContext(models_dir=assets.models_dir(models_dir))
     try:
-        model = ctx.model(sc.checkpoint) if sc.checkpoint is not None else _default_model(ctx)
+        model = ctx.model(sc.checkpoint)
         for ev in sc.events:
             if isinstance(ev, SwapCheckpoint):
                 ctx.model(ev.name)
@@ -271,31 +276,31 @@ def build_loop(sc: Scenario, *, models_dir=None, compile: bool = False, params: 
     return loop, ctx
 
 
-def _default_model(ctx: EventContext):
-    from sim_core.ccm.checkpoint import load_checkpoint
-
-    return load_checkpoint(assets.checkpoint_path(None, ctx.models_dir))[0]
-
-
 def run_scenario(
     sc: Scenario, *, duration: float | None = None, models_dir=None, compile: bool = False, progress: bool = False
 ):
     """Fly the scenario headless: (Traces, [LoggedEvent]). ``duration`` cuts it short (events
     past it do not apply)."""
-    from sim_core.traces import Traces
-
     loop, ctx = build_loop(sc, models_dir=models_dir, compile=compile)
     dt = loop.params.dt
     T = sc.duration if duration is None else min(duration, sc.duration)
     n = int(round(T / dt))
-    pending = [ie for ie in sc.timeline(dt) if ie[0] <= n]
+    return fly(loop, ctx, n, sc.timeline(dt), progress=progress, label=sc.name or sc.trajectory)
+
+
+def fly(loop, ctx: EventContext, n: int, timeline: list[tuple[int, Event]], *, progress: bool = False, label: str = ""):
+    """Step ``loop`` n times, applying each (step index, event) of ``timeline`` just before that
+    step: (Traces, [LoggedEvent])."""
+    from sim_core.traces import Traces
+
+    pending = [ie for ie in timeline if ie[0] < n]
     log: list[LoggedEvent] = []
     tr = Traces(n, loop.batch)
     it = range(n)
     if progress:
         from tqdm import tqdm
 
-        it = tqdm(it, desc=f"scenario {sc.name or sc.trajectory}", unit="step", mininterval=0.5)
+        it = tqdm(it, desc=f"scenario {label}", unit="step", mininterval=0.5)
     k = 0
     for i in it:
         while k < len(pending) and pending[k][0] == i:

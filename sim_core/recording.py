@@ -1,0 +1,174 @@
+"""A recording is the document that makes a run repeatable: the scenario as flown, the seed and
+preset, the sha256 of every checkpoint it flew, the code version, and every command with the
+index of the step it took effect before. ``replay`` flies it again, bit for bit.
+
+Commands are scenario events (``sim_core.scenario.Event``); a live service records what it
+applied through ``apply_event`` the same way (``Recorder``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, ValidationError, model_validator
+
+from sim_core import assets
+from sim_core.params import error_line
+from sim_core.scenario import (
+    Event,
+    EventContext,
+    ScenarioError,
+    SwapCheckpoint,
+    Scenario,
+    _Doc,
+    build_loop,
+    fly,
+)
+
+FORMAT = "slungsim-recording"
+_SHA = Field(pattern=r"^[0-9a-f]{64}$")
+
+
+class RecordedCheckpoint(_Doc):
+    file: str = Field(min_length=1, max_length=255, description="file name in the models folder")
+    sha256: str = _SHA
+
+
+class Command(_Doc):
+    step: int = Field(ge=0, le=10**9, description="the step it took effect before")
+    event: Event
+
+
+class Recording(_Doc):
+    format: Literal["slungsim-recording"] = FORMAT
+    version: Literal[1] = 1
+    code_version: str = Field(max_length=200)
+    seed: int = Field(ge=0, le=2**31 - 1)
+    preset: str = Field(max_length=64)
+    steps: int = Field(ge=0, le=10**9, description="steps flown")
+    scenario: Scenario
+    checkpoints: dict[str, RecordedCheckpoint] = Field(
+        description="checkpoint names the run used ('' the default) -> the file and its sha256"
+    )
+    commands: list[Command] = Field(default_factory=list, max_length=10**6)
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if self.seed != self.scenario.seed or self.preset != self.scenario.preset:
+            raise ValueError("seed and preset must be the scenario's")
+        names = {"" if self.scenario.checkpoint is None else self.scenario.checkpoint}
+        names |= {c.event.name for c in self.commands if isinstance(c.event, SwapCheckpoint)}
+        missing = sorted(names - set(self.checkpoints))
+        if missing:
+            raise ValueError(f"checkpoints: no sha256 for {missing[0]!r}")
+        steps = [c.step for c in self.commands]
+        if steps != sorted(steps):
+            raise ValueError("commands: steps must not decrease")
+        return self
+
+
+def code_version() -> str:
+    """The package version, plus the git commit (and '+dirty') in a checkout."""
+    try:
+        from importlib.metadata import version
+
+        v = version("slungsim")
+    except Exception:  # noqa: BLE001 (not installed: a source checkout)
+        v = "0.1.0"
+    root = Path(__file__).resolve().parents[1]
+    if (root / ".git").exists():
+        try:
+            out = subprocess.run(
+                ["git", "-C", str(root), "describe", "--always", "--dirty", "--abbrev=12"],
+                capture_output=True, text=True, timeout=5,
+            )
+            if out.returncode == 0 and out.stdout.strip():
+                v += f"+g{out.stdout.strip()}"
+        except (OSError, subprocess.SubprocessError):
+            pass
+    return v
+
+
+class Recorder:
+    """Collects the commands of a run as they are applied: ``note(step, event)`` after each."""
+
+    def __init__(self, scenario: Scenario, ctx: EventContext) -> None:
+        self.scenario, self.ctx = scenario, ctx
+        self.commands: list[Command] = []
+
+    def note(self, step: int, event) -> None:
+        self.commands.append(Command(step=step, event=event))
+
+    def recording(self, steps: int) -> Recording:
+        sc = self.scenario
+        return Recording(
+            code_version=code_version(), seed=sc.seed, preset=sc.preset, steps=steps, scenario=sc,
+            checkpoints={k: RecordedCheckpoint(file=f, sha256=h) for k, (f, h) in self.ctx.files.items()},
+            commands=self.commands,
+        )
+
+
+def record_scenario(sc: Scenario, *, duration: float | None = None, models_dir=None, progress: bool = False):
+    """Fly the scenario headless and record it: (Traces, [LoggedEvent], Recording)."""
+    loop, ctx = build_loop(sc, models_dir=models_dir)
+    dt = loop.params.dt
+    n = int(round((sc.duration if duration is None else min(duration, sc.duration)) / dt))
+    tr, log = fly(loop, ctx, n, sc.timeline(dt), progress=progress, label=sc.name or sc.trajectory)
+    rec = Recorder(sc, ctx)
+    for e in log:
+        rec.note(e.step, e.event)
+    return tr, log, rec.recording(n)
+
+
+def load_recording(path: str | os.PathLike) -> Recording:
+    """Read a recording (JSON); ScenarioError (one line) if it is unreadable or invalid."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except OSError as e:
+        raise ScenarioError(f"recording {str(path)!r}: {e.strerror or e}") from None
+    except json.JSONDecodeError as e:
+        raise ScenarioError(f"{path}: line {e.lineno} not valid JSON ({e.msg})") from None
+    try:
+        return Recording.model_validate(doc)
+    except ValidationError as e:
+        raise ScenarioError(f"{path}: {error_line(e)}") from None
+
+
+def check_checkpoints(rec: Recording, models_dir=None) -> None:
+    """Refuse (ScenarioError) unless the models folder holds every checkpoint the recording flew,
+    byte for byte; the message names the sha256 it needs."""
+    import hashlib
+
+    folder = assets.models_dir(models_dir)
+    for name, cp in rec.checkpoints.items():
+        path = folder / cp.file
+        label = name or "the default checkpoint"
+        if not path.is_file():
+            raise ScenarioError(
+                f"the recording needs {label!r} ({cp.file}, sha256 {cp.sha256}); the models folder {str(folder)!r} has no {cp.file}"
+            )
+        have = hashlib.sha256(path.read_bytes()).hexdigest()
+        if have != cp.sha256:
+            raise ScenarioError(
+                f"the recording needs {label!r} ({cp.file}) with sha256 {cp.sha256}; {path} has sha256 {have}"
+            )
+
+
+def replay(rec: Recording, *, models_dir=None, progress: bool = False):
+    """Fly a recording again headless: (Traces, [LoggedEvent]). The recording's commands apply
+    at their steps (its scenario's own events are among them, and are not applied twice)."""
+    check_checkpoints(rec, models_dir)
+    sc = rec.scenario
+    # names resolve to the recorded files, so that a default that changed since cannot slip in
+    files = {k: v.file for k, v in rec.checkpoints.items()}
+    flown = sc.model_copy(update={"checkpoint": files[""] if sc.checkpoint is None else files[sc.checkpoint], "events": []})
+    loop, ctx = build_loop(flown, models_dir=models_dir)
+    for k, f in files.items():  # swaps by their recorded names, to the recorded files
+        if k and k not in ctx.models:
+            ctx.models[k] = ctx.model(f)
+    return fly(loop, ctx, rec.steps, [(c.step, c.event) for c in rec.commands], progress=progress, label=sc.name or "replay")
