@@ -7,8 +7,9 @@ would catch a stale graph after a change that guard filtering let through.
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
+
+import numpy as np
 import torch
 
 from sim_core.ccm.checkpoint import load_checkpoint
