@@ -9,8 +9,11 @@ The public surface, for scripts and notebooks:
 - ``ccm.load(path_or_name)``: a checkpoint's networks (``metric``, ``control``);
 - ``ClosedLoop(params, model, trajectory=..., batch=...)``: the stepping object (``step``,
   ``run``, ``reset``, ``set_ude``, ``set_model``, ``snapshot``);
-- ``simulate(trajectory, duration=..., ...)``: run headless and get the ``Traces``, whose
-  ``to_npz_dict()`` gives numpy arrays and ``plot(path)`` the paper-style figure.
+- ``simulate(trajectory, duration=..., plant=..., ...)``: run headless and get the ``Traces``,
+  whose ``to_npz_dict()`` gives numpy arrays and ``plot(path)`` the paper-style figure;
+  ``plant`` (``PlantParams``) flies a plant apart from the model;
+- ``load_scenario(path)`` / ``Scenario`` and ``run_scenario(scenario)``: a run and its timeline
+  of events as a YAML or JSON document (``sim_core.recording`` replays recorded runs).
 
 Examples are in ``examples/`` of the repository.
 """
@@ -24,12 +27,14 @@ from sim_core.params import (
     DisturbanceParams,
     NoiseParams,
     PhysicalParams,
+    PlantParams,
     SimParams,
     UDEParams,
     preset,
 )
 from sim_core.reference import TRAJECTORIES
 from sim_core.run import simulate, with_switches
+from sim_core.scenario import Scenario, load_scenario, run_scenario
 from sim_core.traces import Traces
 
 __all__ = [
@@ -41,11 +46,15 @@ __all__ = [
     "DisturbanceParams",
     "NoiseParams",
     "PhysicalParams",
+    "PlantParams",
+    "Scenario",
     "SimParams",
     "Traces",
     "UDEParams",
     "ccm",
+    "load_scenario",
     "preset",
+    "run_scenario",
     "simulate",
     "with_switches",
 ]

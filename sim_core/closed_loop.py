@@ -7,6 +7,7 @@ CLI only call ``step``, ``run``, ``reset``, ``set_ude``, ``set_model`` and ``sna
 
 from __future__ import annotations
 
+import types
 from dataclasses import dataclass, field
 
 import torch
@@ -273,9 +274,17 @@ def _compiled(fn):
       reset to another batch size recompiles as it should.
     Measured, one thread: the two options took a step from ~680 us to ~370 us (the kernels
     themselves take ~20 us).
+
+    Dynamo keeps its compiled graphs per code object, and without the Python guards a graph
+    built for one stepper would serve every other stepper's ``__call__`` of the same shapes: a
+    second loop with another preset or plant in the same process would silently fly the
+    first's constants. So each stepper gets its own copy of the code object, hence its own
+    cache.
     """
     options = {"cpp_wrapper": True, "guard_filter_fn": torch.compiler.keep_tensor_guards_unsafe}
-    return torch.compile(fn, dynamic=False, options=options)
+    call = type(fn).__call__
+    own = types.FunctionType(call.__code__.replace(), call.__globals__, call.__name__, call.__defaults__, call.__closure__)
+    return torch.compile(types.MethodType(own, fn), dynamic=False, options=options)
 
 
 def domain_reason(x: torch.Tensor, p, t: float) -> str:

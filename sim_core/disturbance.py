@@ -166,6 +166,7 @@ class DrydenTurbulence(_Timed):
     def restart(self, seed: int) -> None:
         self._gen = torch.Generator().manual_seed(self.seed if self.seed is not None else seed)
         self._state, self._last_t = None, None
+        self._disc = None  # a copy may have other fields than the item it was copied from
 
     def _filters(self):
         if self._disc is None:

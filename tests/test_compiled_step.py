@@ -74,22 +74,29 @@ def test_float32_networks_fly_like_float64():
     assert 0 < dev < 1e-5, f"payload paths differ by {dev:.2e} m over 10 s"
 
 
-@pytest.mark.slow  # a second compile, ~60 s
-def test_compiled_flies_a_plant_apart_from_the_model():
+@pytest.mark.slow  # two more compiles, ~60 s each
+def test_compiled_loops_fly_their_own_plants():
+    """Two compiled loops in one process, the model's plant and another, each as its eager twin
+    flies: the compiled graphs keep only tensor guards, so one loop's graph must never serve
+    the other's constants."""
     from sim_core.disturbance import DrydenTurbulence
     from sim_core.params import with_plant
 
     default, _ = load_checkpoint(DEFAULT)
     p = preset("paper")
     p = p.model_copy(update={"controller": p.controller.model_copy(update={"network_dtype": "float64"})})
-    p = with_plant(p, {"physical": {"m_p": 1.69, "m_q": 1.6, "l": 1.05, "J": (0.12, 0.11, 0.32)}, "drag": {"cda_drone": 0.06}})
-    eager = ClosedLoop(p, default, trajectory="figure8", seed=3)
-    comp = ClosedLoop(p, default, trajectory="figure8", seed=3, compile=True)
-    nominal = ClosedLoop(p.model_copy(update={"plant": None}), default, trajectory="figure8", seed=3)
-    for cl in (eager, comp, nominal):
+    heavy = with_plant(p, {"physical": {"m_p": 1.69, "m_q": 1.6, "l": 1.05, "J": (0.12, 0.11, 0.32)}, "drag": {"cda_drone": 0.06}})
+    loops = {
+        (name, comp): ClosedLoop(params, default, trajectory="figure8", seed=3, compile=comp)
+        for name, params in (("model", p), ("heavy", heavy))
+        for comp in (False, True)
+    }
+    for cl in loops.values():
         cl.disturbances.add(DrydenTurbulence(mean_wind=(4.0, 1.0, 0.0), wind_speed_20ft=8.0))
     for _ in range(40):
-        eager.step(), comp.step(), nominal.step()
-    worst = float((_states(eager) - _states(comp)).abs().max())
-    assert worst < 1e-8, f"compiled and eager states differ by {worst:.2e}"
-    assert float((_states(eager) - _states(nominal)).abs().max()) > 1e-3  # the plant is flown
+        for cl in loops.values():
+            cl.step()
+    for name in ("model", "heavy"):
+        worst = float((_states(loops[name, False]) - _states(loops[name, True])).abs().max())
+        assert worst < 1e-8, f"{name}: compiled and eager states differ by {worst:.2e}"
+    assert float((_states(loops["model", True]) - _states(loops["heavy", True])).abs().max()) > 1e-3  # the plant is flown
