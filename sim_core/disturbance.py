@@ -32,6 +32,7 @@ Target = Literal["payload", "drone1", "drone2", "drone3", "all"]
 _TARGET_ROWS = {"payload": [0], "drone1": [1], "drone2": [2], "drone3": [3], "all": [0, 1, 2, 3]}
 _Speed = Annotated[float, Field(ge=-100, le=100)]
 _Force = Annotated[float, Field(ge=-1e4, le=1e4)]
+_Sigma = Annotated[float, Field(ge=0, le=20)]
 
 
 class _Kind(BaseModel):
@@ -130,7 +131,7 @@ class DrydenTurbulence(_Timed):
     kind: Literal["dryden"] = "dryden"
     mean_wind: tuple[_Speed, _Speed, _Speed] = Field((0.0, 0.0, 0.0), description="mean air velocity, inertial frame [m/s]")
     altitude_m: float = Field(10.0, ge=1.0, le=wind.LOW_ALTITUDE_MAX_M, description="altitude for the length scales [m]")
-    intensity: tuple[float, float, float] | None = Field(
+    intensity: tuple[_Sigma, _Sigma, _Sigma] | None = Field(
         None, description="(sigma_u, sigma_v, sigma_w) [m/s]; None: the low-altitude rule from wind_speed_20ft"
     )
     wind_speed_20ft: float | None = Field(
@@ -151,8 +152,6 @@ class DrydenTurbulence(_Timed):
         if self.intensity is not None:
             if self.wind_speed_20ft is not None:
                 raise ValueError("give intensity or wind_speed_20ft, not both")
-            if not all(0 <= v <= 20 for v in self.intensity):
-                raise ValueError("intensity: each sigma must be within [0, 20] m/s")
         return self
 
     def design(self) -> dict:

@@ -150,6 +150,7 @@ def test_wind_and_gust_air_velocities_add_before_the_drag():
         ({"kind": "gust", "amplitude": 300.0, "rise_s": 1.0}, "less than or equal to 50"),
         ({"kind": "dryden", "intensity": (1, 1, 1), "wind_speed_20ft": 5}, "not both"),
         ({"kind": "dryden", "altitude_m": 500}, "altitude_m"),
+        ({"kind": "dryden", "intensity": (1, 30, 1)}, "intensity.1"),
         ({"kind": "tornado"}, "tornado"),
     ],
 )
