@@ -1,4 +1,4 @@
-"""``simulate``, ``paper`` and ``bench``: the headless subcommands of ``slungsim``.
+"""``simulate``, ``replay``, ``paper`` and ``bench``: the headless subcommands of ``slungsim``.
 
 ``add_parsers(subparsers)`` registers them; ``slungsim.cli`` builds the whole command line.
 Every failure the user can cause ends in one line on stderr and a non-zero exit.
@@ -93,7 +93,37 @@ def build_params(args):
     upd.update(ude=ude, attitude=att, disturbance=dist.model_copy(update={"noise": noise}))
     if args.network_dtype is not None:
         upd["controller"] = p.controller.model_copy(update={"network_dtype": args.network_dtype})
+    if getattr(args, "plant", None):
+        upd["plant"] = parse_plant(args.plant)
     return p.model_copy(update=upd)
+
+
+def parse_plant(items: list[str]):
+    """``PlantParams`` from ``--plant`` items ``physical.m_p=1.69``, ``physical.J=0.1,0.1,0.3``."""
+    from sim_core.params import with_plant, preset
+
+    tree: dict = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"--plant {item!r}: expected KEY=VALUE, e.g. physical.m_p=1.69")
+        parts = key.strip().split(".")
+        node = tree
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise UsageError(f"--plant {key}: {part} is a value, not a group")
+        node[parts[-1]] = _plant_value(text.strip())
+    try:
+        return with_plant(preset(), tree).plant
+    except ValueError as e:
+        raise UsageError(f"--plant {str(e).removeprefix('plant.')}") from None
+
+
+def _plant_value(text: str):
+    if "," in text:
+        return [v.strip() for v in text.strip("[]()").split(",")]
+    return text
 
 
 def _load_model(args):
@@ -130,35 +160,116 @@ def summarize(tr: dict, steps_per_s: float, alive, reasons) -> dict:
     }
 
 
+# what a scenario file decides; with --scenario these options are refused, not ignored
+_SCENARIO_OWNS = (
+    "trajectory", "dt", "preset", "checkpoint", "seed", "ude", "attitude", "disturbance", "noise_std",
+    "noise_uniform", "no_noise", "noise_off_at", "x0", "batch", "reference", "network_dtype", "plant",
+)
+
+
+def _run_scenario(args):
+    from sim_core.assets import scenario_path
+    from sim_core.scenario import ScenarioError, load_scenario, run_scenario
+
+    given = [k for k in _SCENARIO_OWNS if getattr(args, k) != args._defaults[k]]
+    if given:
+        raise UsageError(f"--{given[0].replace('_', '-')}: set by the scenario file; edit {args.scenario} instead")
+    try:
+        sc = load_scenario(scenario_path(args.scenario))
+        if args.record:
+            from sim_core.recording import record_scenario
+
+            traces, log, rec = record_scenario(sc, duration=args.duration, models_dir=args.models_dir, progress=not args.quiet)
+            Path(args.record).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.record).write_text(rec.model_dump_json(indent=1, exclude_defaults=False) + "\n")
+        else:
+            traces, log = run_scenario(sc, duration=args.duration, models_dir=args.models_dir, progress=not args.quiet)
+    except (ScenarioError, FileNotFoundError, NotADirectoryError) as e:
+        raise UsageError(str(e)) from None
+    meta = {**sc.params().model_dump(), "scenario": sc.model_dump(mode="json")}
+    meta["events_applied"] = [{"step": e.step, "t": e.t, "what": e.what} for e in log]
+    for e in log:
+        if not args.quiet and e.what.startswith("pause"):
+            print(f"t = {e.t:.2f} s: {e.what}", file=sys.stderr)
+    return traces, sc.params(), meta, f"scenario {sc.name or args.scenario}"
+
+
 def cmd_simulate(args) -> int:
     from sim_core.run import simulate
     from sim_core.traces import SIGNALS
 
-    params = build_params(args)
-    model, _ = _load_model(args)
-    x0 = _load_x0(args.x0)
     t0 = time.perf_counter()
-    traces = simulate(
-        args.trajectory, duration=args.duration, params=params, checkpoint=model, batch=args.batch, x0=x0,
-        seed=args.seed, reference=args.reference, progress=not args.quiet,
-    )
+    if args.record and not args.scenario:
+        raise UsageError("--record needs --scenario (a recording is a scenario and its commands)")
+    if args.scenario:
+        traces, params, meta, title = _run_scenario(args)
+    else:
+        params = build_params(args)
+        model, _ = _load_model(args)
+        x0 = _load_x0(args.x0)
+        t0 = time.perf_counter()
+        traces = simulate(
+            args.trajectory, duration=63.0 if args.duration is None else args.duration, params=params, checkpoint=model,
+            batch=args.batch, x0=x0, seed=args.seed, reference=args.reference, progress=not args.quiet,
+        )
+        meta, title = params.model_dump(), f"{args.trajectory}, preset {args.preset}"
     rate = traces.count / (time.perf_counter() - t0)
     tr = traces.to_npz_dict()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(args.out, **tr, alive=traces.alive.numpy(), meta=json.dumps(params.model_dump()))
+    np.savez_compressed(args.out, **tr, alive=traces.alive.numpy(), meta=json.dumps(meta))
     if args.csv:
         _write_csv(args.csv, tr, SIGNALS)
     if args.plot:
         from sim_core.plots import plot_runs
 
         label = f"UDE {'on' if params.ude.enabled else 'off'}"
-        plot_runs({label: tr}, args.plot, title=f"{args.trajectory}, preset {args.preset}")
+        plot_runs({label: tr}, args.plot, title=title)
     summary = summarize(tr, rate, traces.alive.numpy(), traces.reason)
     print(json.dumps(summary))
     if summary["diverged"]:
         print(f"warning: {summary['diverged']} scenario(s) left the model's domain: {summary['reasons'][0]}", file=sys.stderr)
         return 3
     return 0
+
+
+def cmd_replay(args) -> int:
+    """Fly a recording again headless and write its traces."""
+    from sim_core.recording import load_recording, replay
+    from sim_core.scenario import ScenarioError
+
+    try:
+        rec = load_recording(args.recording)
+        t0 = time.perf_counter()
+        traces, log = replay(rec, models_dir=args.models_dir, progress=not args.quiet)
+    except (ScenarioError, FileNotFoundError, NotADirectoryError) as e:
+        raise UsageError(str(e)) from None
+    rate = traces.count / (time.perf_counter() - t0)
+    tr = traces.to_npz_dict()
+    meta = {**rec.scenario.params().model_dump(), "scenario": rec.scenario.model_dump(mode="json"), "replayed": True}
+    meta["events_applied"] = [{"step": e.step, "t": e.t, "what": e.what} for e in log]
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(args.out, **tr, alive=traces.alive.numpy(), meta=json.dumps(meta))
+    summary = summarize(tr, rate, traces.alive.numpy(), traces.reason)
+    code = 0
+    if args.compare:
+        try:
+            x0 = np.load(args.compare, allow_pickle=False)["x"]
+        except (OSError, ValueError, KeyError) as e:
+            raise UsageError(f"--compare {args.compare}: cannot read its x ({str(e).splitlines()[0][:120]})") from None
+        if x0.shape != tr["x"].shape:
+            raise UsageError(f"--compare {args.compare}: x has shape {x0.shape}, the replay {tr['x'].shape}")
+        summary["max_abs_dx"] = float(np.nanmax(np.abs(x0 - tr["x"]))) if x0.size else 0.0
+        code = 0 if summary["max_abs_dx"] == 0 and np.array_equal(np.isnan(x0), np.isnan(tr["x"])) else 4
+    if rec.code_version != (now := _code_version()):
+        print(f"note: recorded with {rec.code_version}, replayed with {now}", file=sys.stderr)
+    print(json.dumps(summary))
+    return code
+
+
+def _code_version() -> str:
+    from sim_core.recording import code_version
+
+    return code_version()
 
 
 def _write_csv(path: str, tr: dict, signals: dict) -> None:
@@ -223,10 +334,15 @@ def _add_sim_args(sp: argparse.ArgumentParser) -> None:
 
 
 def add_parsers(sub) -> None:
-    """Register ``simulate``, ``paper`` and ``bench`` on an argparse subparsers object."""
+    """Register ``simulate``, ``replay``, ``paper`` and ``bench`` on an argparse subparsers object."""
     sp = sub.add_parser("simulate", help="run the closed loop headless and write traces", description="Run the closed loop headless; write traces.npz (and CSV, plot) and print a JSON summary.")
     sp.add_argument("--trajectory", choices=TRAJECTORIES, default="figure8")
-    sp.add_argument("--duration", type=_bounded(0.01, 3600.0), default=63.0, help="seconds (default 63)")
+    sp.add_argument(
+        "--scenario",
+        metavar="FILE",
+        help="fly a scenario file (.yaml, .yml or .json), or a shipped one by name (e.g. wind_ramp): it sets the run and its events",
+    )
+    sp.add_argument("--duration", type=_bounded(0.01, 3600.0), default=None, help="seconds (default 63; with --scenario: cut it short)")
     sp.add_argument("--dt", type=_bounded(1e-4, 0.05), default=0.01, help="step [s] (default 0.01)")
     _add_sim_args(sp)
     sp.add_argument("--ude", action=argparse.BooleanOptionalAction, default=True, help="UDE compensation (default on)")
@@ -237,6 +353,16 @@ def add_parsers(sub) -> None:
     g.add_argument("--noise-uniform", type=_bounded(0.0, 50.0), metavar="S", help="uniform noise S*U(0,1) [N]")
     g.add_argument("--no-noise", action="store_true", help="no stochastic disturbance")
     sp.add_argument("--noise-off-at", type=_bounded(0.0, 1e6), metavar="T", help="switch the noise off at T [s]")
+    sp.add_argument(
+        "--plant",
+        action="append",
+        metavar="KEY=VALUE",
+        help=(
+            "the flown plant apart from the model the controller, reference and UDE use, e.g."
+            " physical.m_p=1.69, physical.m_q, physical.l, physical.J=0.1,0.1,0.3, drag.rho,"
+            " drag.cda_payload, drag.cda_drone (repeatable)"
+        ),
+    )
     sp.add_argument("--x0", metavar="FILE.npy", help="initial state (18,) or (B, 18)")
     sp.add_argument("--batch", type=_bounded(1, 65536, int), default=1, help="scenarios run at once")
     sp.add_argument("--reference", choices=("rk4", "flat"), default="rk4", help="x* by RK4 of the model under k* (as the authors build it) or the exact flat reference")
@@ -246,10 +372,23 @@ def add_parsers(sub) -> None:
         help="precision of the flown networks (default: the preset's, float32; the rest of the loop is float64)",
     )
     sp.add_argument("--out", required=True, metavar="traces.npz")
+    sp.add_argument("--record", metavar="recording.json", help="with --scenario: also write the run's recording (slungsim replay re-runs it)")
     sp.add_argument("--csv", metavar="traces.csv")
     sp.add_argument("--plot", metavar="fig.png")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
-    sp.set_defaults(func=cmd_simulate)
+    sp.set_defaults(func=cmd_simulate, _defaults={k: sp.get_default(k) for k in _SCENARIO_OWNS})
+
+    rp = sub.add_parser(
+        "replay",
+        help="fly a recording again, bit for bit",
+        description="Fly a recording (slungsim simulate --scenario FILE --record REC) again headless; write traces.npz and print a JSON summary. Refused unless the models folder holds every checkpoint it flew, by sha256.",
+    )
+    rp.add_argument("recording", metavar="RECORDING.json")
+    add_models_dir_arg(rp)
+    rp.add_argument("--out", required=True, metavar="traces.npz")
+    rp.add_argument("--compare", metavar="ORIGINAL.npz", help="report max |dx| against the original run's traces (exit 4 unless 0)")
+    rp.add_argument("--quiet", action="store_true", help="no progress bar")
+    rp.set_defaults(func=cmd_replay)
 
     pp = sub.add_parser("paper", help="the paper's figure-8 experiment, UDE on vs off", description="Run the paper's figure-8 experiment (63 s, delta_c + 0.3 U(0,1) noise until 31.5 s) with the UDE on and off.")
     pp.add_argument("--checkpoint", metavar="PATH|NAME", help="checkpoint file or name in the models folder (default: ccm_default.pt)")

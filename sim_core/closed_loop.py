@@ -7,6 +7,7 @@ CLI only call ``step``, ``run``, ``reset``, ``set_ude``, ``set_model`` and ``sna
 
 from __future__ import annotations
 
+import types
 from dataclasses import dataclass, field
 
 import torch
@@ -90,7 +91,8 @@ class ClosedLoop:
         self.seed = seed
         self.batch = batch
         self.ude_enabled = params.ude.enabled
-        self.disturbances = DisturbanceSet(params.disturbance, params.physical, params.drag, seed=seed)
+        self.plant = self.stepper.plant  # the flown bodies' PhysicalParams (``SimParams.plant``)
+        self.disturbances = DisturbanceSet(params.disturbance, self.plant, params.plant_drag(), seed=seed)
         self.last_record: StepRecord | None = None
         self._gate_cache: dict[tuple, torch.Tensor] = {}
         self.reset(trajectory=trajectory, seed=seed, x0=x0)
@@ -109,13 +111,15 @@ class ClosedLoop:
         )
         if x0 is None:
             x = reference.at(0)[0].expand(self.batch, N_STATE).clone()
+            if self.plant is not p.physical:  # the model's start may not fit the plant's cables
+                check_initial_state(x, p)
         else:
             x = torch.as_tensor(x0, dtype=torch.float64)
             x = x.expand(self.batch, N_STATE).clone() if x.dim() == 1 else x.clone()
             check_initial_state(x, p)
         self.trajectory, self.reference = trajectory, reference
         self.seed = self.seed if seed is None else seed
-        self.disturbances.gen.manual_seed(self.seed)
+        self.disturbances.reseed(self.seed)
         self.batch = B = x.shape[0]
         q, w = _level(B)
         self.state = LoopState(
@@ -196,7 +200,7 @@ class ClosedLoop:
     def _commit(self, s: LoopState, out: StepOut) -> None:
         if not bool(out.ok.all()):  # one check in the common case, all still flying
             for b in torch.nonzero(s.alive & ~out.ok).flatten().tolist():
-                s.reason[b] = domain_reason(out.x_try[b], self.params.physical, s.t + self.params.dt)
+                s.reason[b] = domain_reason(out.x_try[b], self.plant, s.t + self.params.dt)
         s.x, s.q, s.w, s.R_hist = out.x, out.q, out.w, out.R_hist
         s.est = ude.UDEState(out.delta_hat, out.integral, out.delta_T_hat)
         s.alive = out.ok
@@ -207,7 +211,7 @@ class ClosedLoop:
     def snapshot(self, b: int = 0) -> dict:
         """Plain-number view of scenario b for displays: the current state, and the forces of the
         last step. Geometry comes from ``dynamics`` so no caller re-derives it."""
-        s, P = self.state, self.params.physical
+        s, P = self.state, self.plant
         x = s.x[b : b + 1]
         x_ref, _ = self.reference.at(s.i)
         rec = getattr(self, "last_record", None)
@@ -267,9 +271,16 @@ def _compiled(fn):
     - Guards: see ``_keep_guards``.
     Measured, one thread: the two options took a step from ~680 us to ~370 us (the kernels
     themselves take ~20 us).
+
+    Dynamo keeps its compiled graphs per code object, so a graph built for one stepper would
+    serve every other stepper's ``__call__`` of the same shapes: a second loop with another
+    preset, plant or network precision in the same process would silently fly the first's
+    constants. Each stepper gets its own copy of the code object, hence its own cache.
     """
     options = {"cpp_wrapper": True, "guard_filter_fn": _keep_guards}
-    return torch.compile(fn, dynamic=False, options=options)
+    call = type(fn).__call__
+    own = types.FunctionType(call.__code__.replace(), call.__globals__, call.__name__, call.__defaults__, call.__closure__)
+    return torch.compile(types.MethodType(own, fn), dynamic=False, options=options)
 
 
 def _keep_guards(entries) -> list[bool]:
@@ -281,11 +292,11 @@ def _keep_guards(entries) -> list[bool]:
     loop, and ``set_model`` copies weights in place (tensor data, not guarded). Shapes, dtypes
     and strides are still checked, so a reset to another batch size recompiles as it should.
 
-    The constants (the preset's numbers and choices, such as the reference's feed-forward
-    staging, and the flown f_b and a) and the flown weights' dtypes and shapes must stay:
-    dynamo caches the compiled step on the code object, which every loop in the process
-    shares, so without them a second loop with another preset or network precision would fly
-    the first loop's graph. They cost ~15 us a step (best of five: 277 vs 262 us).
+    The constants the graph has baked in (the preset's numbers and choices, such as the
+    reference's feed-forward staging, and the flown f_b and a) and the flown weights' dtypes and
+    shapes stay guarded as well: each stepper has its own cache (``_compiled``), and these
+    guards make a graph that no longer matches its stepper recompile rather than fly on. They
+    cost ~15 us a step (best of five: 277 vs 262 us).
     """
     tensors = torch.compiler.keep_tensor_guards_unsafe(entries, keep_parameters=True)
     return [keep or e.guard_type in ("CONSTANT_MATCH", "EQUALS_MATCH") for keep, e in zip(tensors, entries)]
@@ -308,14 +319,16 @@ ALLOCATION_MIN_SV = 0.05
 
 
 def check_initial_state(x: torch.Tensor, p: SimParams) -> None:
-    """Raise ValueError unless x (B, 18) is finite, inside the model's domain (|r_j| < l) and
-    the UDE's force allocation [n_1 n_2 n_3] is well away from singular (cables not coplanar)."""
+    """Raise ValueError unless x (B, 18) is finite, inside the flown plant's domain (|r_j| < l)
+    and the UDE's force allocation [n_1 n_2 n_3] (the model's) is well away from singular
+    (cables not coplanar)."""
     if x.dim() != 2 or x.shape[-1] != N_STATE:
         raise ValueError(f"initial state must have shape (18,) or (B, 18), got {tuple(x.shape)}")
-    ok = dynamics.in_domain(x, p.physical)
+    plant = p.plant_physical()
+    ok = dynamics.in_domain(x, plant)
     if not bool(ok.all()):
         b = int((~ok).nonzero()[0])
-        raise ValueError(f"initial state {b} is outside the model's domain: {domain_reason(x[b], p.physical, 0.0)}")
+        raise ValueError(f"initial state {b} is outside the model's domain: {domain_reason(x[b], plant, 0.0)}")
     sv = dynamics.allocation_sv(x, p.physical)
     bad = sv < ALLOCATION_MIN_SV
     if bool(bad.any()):
