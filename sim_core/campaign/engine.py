@@ -21,6 +21,9 @@ from sim_core.campaign.spec import Campaign, draws
 from sim_core.campaign.streams import ScenarioDisturbances
 
 SATURATION_LEVEL = 0.95  # a feedback component at >= 95 % of f_b: tanh's argument >= 1.83
+# CPU GEMM takes another kernel below ~6 rows, whose float32 sums differ in the last bits;
+# shorter shards fly padded so that a row's result never depends on its shard's size
+MIN_ROWS = 8
 
 
 def shards(n: int, size: int) -> list[np.ndarray]:
@@ -73,12 +76,14 @@ def run_shard(
     p = arm_params(c, arm_index)
     model = _model(str(c.checkpoint_of(c.arms[arm_index], models_dir)))
     indices = np.asarray(indices, dtype=np.int64)
-    d = draws(c, indices)
-    n = len(indices)
+    n_real = len(indices)
+    flown = np.concatenate([indices, np.repeat(indices[-1:], max(0, MIN_ROWS - n_real))])
+    d = draws(c, flown)
+    n = len(flown)
     x_ref0 = initial_reference(c.trajectory, p.physical)
     x0 = x_ref0.unsqueeze(0) + torch.as_tensor(d["e0"])
     cl = ClosedLoop(p, model, trajectory=c.trajectory, batch=n, x0=x0)
-    cl.disturbances = ScenarioDisturbances(c, indices, d, cl.plant, p.plant_drag(), p.dt)
+    cl.disturbances = ScenarioDisturbances(c, flown, d, cl.plant, p.plant_drag(), p.dt)
     dt = p.dt
     steps = int(round(c.duration / dt))
     every = max(1, int(round(c.grid_dt / dt)))
@@ -118,19 +123,19 @@ def run_shard(
             if bool(died.any()):
                 t_dead = torch.where(died, t + dt, t_dead)
             if i % every == 0:
-                bands.add(i // every, err.numpy(), live.numpy())
+                bands.add(i // every, err[:n_real].numpy(), live[:n_real].numpy())
             done += 1
             if tick is not None and done >= 200:
-                tick(done * n)
+                tick(done * n_real)
                 done = 0
     if tick is not None and done:
-        tick(done * n)
+        tick(done * n_real)
     alive = cl.state.alive
     final = torch.where(alive, err, math.nan)
     settle = torch.where(alive & (err <= tol), last_out + dt, math.nan)
     settle = torch.where(alive & (last_out < 0), 0.0, settle)
     rows = {
-        "scenario": indices,
+        "scenario": flown,
         "seed": np.full(n, c.seed, dtype=np.int64),
         "arm": np.array([c.arms[arm_index].name] * n, dtype=object),
         **results.draw_columns(d),
@@ -146,6 +151,7 @@ def run_shard(
         "inside_bound": (~outside & alive).numpy(),
         "bound_margin_m": (-excess).numpy(),
     }
+    rows = {k: v[:n_real] for k, v in rows.items()}
     return {"arm": arm_index, "rows": rows, "bands": bands.state()}
 
 

@@ -44,12 +44,14 @@ def run_campaign(
     progress: bool = False,
     figure: bool = True,
     max_retries: int = 3,
+    ray_options: dict | None = None,
 ) -> dict:
     """Fly campaign c; returns {"rows", "bands", "summary"} and writes them under ``out`` (if given).
 
     shard: scenarios per batched closed loop (memory grows with it, the results do not).
     engine_name 'ray': shards as Ray tasks at ``address`` (None: a local instance with
     ``workers`` CPUs); every scenario's result is the same as on the local engine.
+    ray_options: further keywords of ``ray_engine.run_ray`` (cpus_per_task, fault_marker).
     """
     if not 1 <= shard <= 65536:
         raise ValueError(f"shard: {shard} is outside [1, 65536]")
@@ -69,7 +71,7 @@ def run_campaign(
             raise ValueError("--device: the Ray engine runs on cpu only")
         from sim_core.campaign import ray_engine
 
-        parts = ray_engine.run_ray(c, bl, shard=shard, address=address, workers=workers, models_dir=models_dir, progress=tick, max_retries=max_retries)
+        parts = ray_engine.run_ray(c, bl, shard=shard, address=address, workers=workers, models_dir=models_dir, progress=tick, max_retries=max_retries, **(ray_options or {}))
     else:
         raise ValueError(f"unknown engine {engine_name!r}; choose local or ray")
     grid = results.grid(c, engine.arm_params(c, 0).dt)
