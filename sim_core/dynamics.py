@@ -22,6 +22,13 @@ def solve3(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return (b[..., 0:1] * c12 + b[..., 1:2] * c20 + b[..., 2:3] * c01) / det
 
 
+def per_row(v, ndim: int):
+    """A plant parameter as given (a float), or one per scenario ((B,) tensor) shaped (B, 1, ...)
+    with ndim dims to broadcast against a (B, ...) quantity: a campaign flies a different plant in
+    every row of one batch."""
+    return v.view(-1, *([1] * (ndim - 1))) if isinstance(v, torch.Tensor) else v
+
+
 def cable_height(r: torch.Tensor, l: float) -> torch.Tensor:
     """r: (B, 3, 2) -> z_j = sqrt(l^2 - |r_j|^2): (B, 3). NaN outside the domain."""
     return torch.sqrt(l * l - (r * r).sum(-1))
@@ -115,19 +122,21 @@ def xdot(x: torch.Tensor, zeta: torch.Tensor, delta: torch.Tensor, p: PhysicalPa
     l_j . (a_qj - a_p) = -|dl_j/dt|^2. x (B, 18), zeta (B, 9), delta (B, 12) -> (B, 18).
     """
     r, v = cable_proj(x), cable_vel(x)
-    z = cable_height(r, p.l)
+    l1, l2 = per_row(p.l, 2), per_row(p.l, 3)
+    m_p1, m_p2, m_q1, m_q2 = per_row(p.m_p, 2), per_row(p.m_p, 3), per_row(p.m_q, 2), per_row(p.m_q, 3)
+    z = cable_height(r, l1)
     zd = -(r * v).sum(-1) / z
     lvec = torch.cat([r, z.unsqueeze(-1)], -1)  # (B, 3, 3)
     ldot2 = (v * v).sum(-1) + zd * zd  # |dl_j/dt|^2, (B, 3)
-    n = lvec / p.l
+    n = lvec / l2
     F = per_drone(zeta + delta[:, 3:])  # weight already cancelled by f_L = -m g_I + df_L
     F_p = delta[:, :3].clone()
     F_p[:, 2] -= p.m_p * p.g
-    A = (lvec @ n.transpose(-1, -2)) / p.m_p + (p.l / p.m_q) * torch.eye(3, dtype=x.dtype, device=x.device)
-    b = ldot2 + (lvec * F).sum(-1) / p.m_q - (lvec @ F_p.unsqueeze(-1)).squeeze(-1) / p.m_p
+    A = (lvec @ n.transpose(-1, -2)) / m_p2 + (l2 / m_q2) * torch.eye(3, dtype=x.dtype, device=x.device)
+    b = ldot2 + (lvec * F).sum(-1) / m_q1 - (lvec @ F_p.unsqueeze(-1)).squeeze(-1) / m_p1
     T = solve3(A, b).unsqueeze(-1)  # (B, 3, 1)
-    a_p = (F_p + (T * n).sum(-2)) / p.m_p
-    ldd = (F - T * n) / p.m_q - a_p.unsqueeze(-2)  # = B_j vdot_j + Bdot_j v_j; Bdot's top rows are 0
+    a_p = (F_p + (T * n).sum(-2)) / m_p1
+    ldd = (F - T * n) / m_q2 - a_p.unsqueeze(-2)  # = B_j vdot_j + Bdot_j v_j; Bdot's top rows are 0
     return torch.cat([x[:, 9:], a_p, ldd[..., :2].flatten(1)], -1)
 
 
@@ -153,7 +162,7 @@ def drone_positions(x: torch.Tensor, p: PhysicalParams) -> torch.Tensor:
 def drone_velocities(x: torch.Tensor, p: PhysicalParams) -> torch.Tensor:
     """v_qj = v_p + B_j v_j: (B, 3, 3)."""
     r, v = cable_proj(x), cable_vel(x)
-    Bj = b_matrices(r, cable_height(r, p.l))
+    Bj = b_matrices(r, cable_height(r, per_row(p.l, 2)))
     return payload_vel(x).unsqueeze(-2) + (Bj @ v.unsqueeze(-1)).squeeze(-1)
 
 
@@ -172,7 +181,7 @@ def drone_accelerations(x: torch.Tensor, xd: torch.Tensor, p: PhysicalParams) ->
 def in_domain(x: torch.Tensor, p: PhysicalParams, margin: float = 1e-6) -> torch.Tensor:
     """(B,) bool: finite and every cable strictly below its drone (|r_j| < l)."""
     r2 = (cable_proj(x) ** 2).sum(-1)
-    return torch.isfinite(x).all(-1) & (r2 < (p.l * (1 - margin)) ** 2).all(-1)
+    return torch.isfinite(x).all(-1) & (r2 < (per_row(p.l, 2) * (1 - margin)) ** 2).all(-1)
 
 
 def total_energy(x: torch.Tensor, p: PhysicalParams) -> torch.Tensor:

@@ -140,7 +140,8 @@ class Stepper:
         lifts -m_j g_I + zeta_c with the model's m_j, and weighs the plant's."""
         if not self._mass_mismatch:
             return zeta_c
-        return zeta_c + (self.mg_plant - self.mg).repeat(3)
+        # mg_plant is (3,), or (B, 1, 3) where every scenario flies its own drone mass
+        return zeta_c + (self.mg_plant - self.mg).expand(*zeta_c.shape[:-1], 3, 3).flatten(-2)
 
     def _torque(self, R, w, R_d, w_d, wdot_d):
         a = self.p.attitude

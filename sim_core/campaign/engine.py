@@ -53,6 +53,48 @@ def _model(path: str):
     return _MODELS[path]
 
 
+class RowPlant:
+    """The flown plant with one payload mass, drone mass and cable length per scenario ((B,)
+    tensors, ``dynamics.per_row``); gravity and inertia are the model's."""
+
+    def __init__(self, P, m_p, m_q, l) -> None:
+        self.nominal = P
+        self.g, self.J, self.theta_z_deg = P.g, P.J, P.theta_z_deg
+        self.m_p, self.m_q, self.l = (torch.as_tensor(v, dtype=torch.float64) for v in (m_p, m_q, l))
+
+    def row(self, b: int):
+        """Scenario b's plant as ``PhysicalParams``."""
+        return self.nominal.model_copy(update={"m_p": float(self.m_p[b]), "m_q": float(self.m_q[b]), "l": float(self.l[b])})
+
+
+def _loop_class():
+    from sim_core.closed_loop import ClosedLoop, domain_reason
+
+    class CampaignLoop(ClosedLoop):
+        """A ``ClosedLoop`` that can fly a ``RowPlant``: the reasons name each row's own cable."""
+
+        row_plant: RowPlant | None = None
+
+        def _commit(self, s, out):
+            newly = [] if bool(out.ok.all()) else torch.nonzero(s.alive & ~out.ok).flatten().tolist()
+            t = s.t + self.params.dt
+            super()._commit(s, out)
+            if self.row_plant is not None:
+                for b in newly:
+                    s.reason[b] = domain_reason(out.x_try[b], self.row_plant.row(b), t)
+
+        def fly_plant(self, rp: RowPlant) -> None:
+            """Integrate the rigid bodies with rp instead of the model (the eager step)."""
+            st = self.stepper
+            mg = torch.zeros(len(rp.m_q), 1, 3, dtype=torch.float64)
+            mg[..., 2] = -rp.m_q.view(-1, 1) * rp.g
+            st.plant, st.mg_plant, st._mass_mismatch = rp, mg, True
+            self._core = st
+            self.row_plant = rp
+
+    return CampaignLoop
+
+
 def run_shard(
     c: Campaign,
     arm_index: int,
@@ -68,7 +110,7 @@ def run_shard(
 
     tick(k): called every few hundred steps with the steps done since the last call.
     """
-    from sim_core.closed_loop import ClosedLoop
+    from sim_core import dynamics
     from sim_core.reference import initial_reference
 
     if device != "cpu":
@@ -82,8 +124,20 @@ def run_shard(
     n = len(flown)
     x_ref0 = initial_reference(c.trajectory, p.physical)
     x0 = x_ref0.unsqueeze(0) + torch.as_tensor(d["e0"])
-    cl = ClosedLoop(p, model, trajectory=c.trajectory, batch=n, x0=x0)
-    cl.disturbances = ScenarioDisturbances(c, flown, d, cl.plant, p.plant_drag(), p.dt)
+    cl = _loop_class()(p, model, trajectory=c.trajectory, batch=n, x0=x0)
+    plant = cl.plant
+    if c.plant.active:
+        P = p.physical
+        plant = RowPlant(P, P.m_p * d["m_p_factor"], P.m_q * d["m_q_factor"], P.l * d["l_factor"])
+        ok = dynamics.in_domain(x0, plant)
+        if not bool(ok.all()):
+            b = int((~ok).nonzero()[0])
+            raise ValueError(
+                f"scenario {int(flown[b])}: its initial cable projection is not below the drone of its "
+                f"shorter plant cable (l = {float(plant.l[b]):.3f} m); narrow plant.l or initial_error.cable_proj"
+            )
+        cl.fly_plant(plant)
+    cl.disturbances = ScenarioDisturbances(c, flown, d, plant, p.plant_drag(), p.dt)
     dt = p.dt
     steps = int(round(c.duration / dt))
     every = max(1, int(round(c.grid_dt / dt)))
