@@ -28,8 +28,9 @@ def _rate(cl: ClosedLoop, steps: int, warmup: int) -> float:
     return steps / (time.perf_counter() - t0)
 
 
-def run_bench(*, steps: int = 2000, batch: int = 1024, compile: bool = True, train: bool = True) -> dict:
-    """Steps per second of one scenario and of a batch (scenario-steps per second)."""
+def run_bench(*, steps: int = 2000, batch: int = 1024, compile: bool = True, train: bool = True, campaign: bool = True) -> dict:
+    """Steps per second of one scenario and of a batch (scenario-steps per second); with
+    ``campaign``, the campaign engine's (``bench_campaign``, compiled when ``compile``)."""
     torch.set_num_threads(1)
     model, _ = load_checkpoint(AUTHORS)
     p = preset("paper")
@@ -54,8 +55,45 @@ def run_bench(*, steps: int = 2000, batch: int = 1024, compile: bool = True, tra
     clb = ClosedLoop(p, model, trajectory="figure8", batch=batch)
     res["traj_batch"] = batch
     res["batched_traj_steps_per_s"] = round(batch * _rate(clb, 20, 3), 1)
+    if campaign:
+        res.update(bench_campaign(batch=batch, compile=compile))
     if train:
         from sim_core.ccm.bench import bench_train
 
         res.update(bench_train(batch=256))
+    return res
+
+
+def bench_campaign(*, batch: int = 1024, duration: float = 2.0, ray_engine: bool = True, workers: int = 2, compile: bool = False) -> dict:
+    """The campaign engine's speed: scenario-steps per second of one shard of ``batch`` scenarios
+    (figure-8, paper preset, the paper's noise, UDE on), the bound and the reductions included;
+    with ``ray_engine``, a local Ray instance's start-up and its throughput on the same campaign
+    (two shards per worker) as a ratio to the local engine's."""
+    from sim_core.campaign import run_campaign, spec
+
+    torch.set_num_threads(1)
+    c = spec.parse({"scenarios": batch, "duration": duration, "seed": 0, "checkpoint": str(AUTHORS), "arms": [{"name": "ude", "ude": True}]})
+    steps = batch * int(round(duration / 0.01))
+    t0 = time.perf_counter()
+    run_campaign(c, shard=batch, compile=compile)
+    local_s = time.perf_counter() - t0
+    res = {"campaign_batch": batch, "campaign_traj_steps_per_s": round(steps / local_s, 1), "campaign_compile": compile}
+    if ray_engine:
+        try:
+            import ray
+        except ImportError:
+            return res
+        t0 = time.perf_counter()
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        try:
+            ray.get(ray.remote(lambda: 0).remote())
+            res["ray_startup_s"] = round(time.perf_counter() - t0, 2)
+            t0 = time.perf_counter()
+            run_campaign(c, engine_name="ray", shard=max(8, batch // (2 * workers)), compile=compile)
+            ray_s = time.perf_counter() - t0
+        finally:
+            ray.shutdown()
+        res["ray_workers"] = workers
+        res["ray_traj_steps_per_s"] = round(steps / ray_s, 1)
+        res["ray_over_local"] = round(local_s / ray_s, 3)
     return res

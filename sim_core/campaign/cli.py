@@ -25,6 +25,11 @@ def add_parser(sub) -> None:
     cp.add_argument("--shard", type=_bounded(1, 65536, int), default=256, metavar="N", help="scenarios per batched loop (default 256)")
     cp.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where the local engine runs (default cpu)")
     cp.add_argument("--threads", type=_bounded(1, 256, int), metavar="N", help="torch threads of the local engine (default 1)")
+    cp.add_argument(
+        "--compile",
+        action="store_true",
+        help="torch.compile the batched step: about twice the eager speed after a build of a minute or more per shard size and worker; rows then match other --compile runs of the same shard sizes",
+    )
     add_models_dir_arg(cp)
     cp.add_argument("--quiet", action="store_true", help="no progress bar")
     cp.set_defaults(func=cmd_campaign, batch=1)
@@ -50,7 +55,7 @@ def cmd_campaign(args) -> int:
     torch.set_num_threads(args.threads or 1)
     res = run_campaign(
         c, args.out, engine_name=args.engine, shard=args.shard, address=args.address, workers=args.workers,
-        models_dir=args.models_dir, progress=not args.quiet,
+        models_dir=args.models_dir, progress=not args.quiet, compile=args.compile,
     )
     s = res["summary"]
     line = {name: {k: a[k] for k in ("scenarios", "left_domain", "inside_bound_fraction", "settled_fraction")} for name, a in s["arms"].items()}

@@ -84,15 +84,32 @@ def _loop_class():
                     s.reason[b] = domain_reason(out.x_try[b], self.row_plant.row(b), t)
 
         def fly_plant(self, rp: RowPlant) -> None:
-            """Integrate the rigid bodies with rp instead of the model (the eager step)."""
+            """Integrate the rigid bodies with rp instead of the model."""
             st = self.stepper
             mg = torch.zeros(len(rp.m_q), 1, 3, dtype=torch.float64)
             mg[..., 2] = -rp.m_q.view(-1, 1) * rp.g
             st.plant, st.mg_plant, st._mass_mismatch = rp, mg, True
-            self._core = st
             self.row_plant = rp
 
     return CampaignLoop
+
+
+_LOOPS: dict[tuple, object] = {}
+
+
+def _loop(c: Campaign, arm_index: int, p, model, x0: torch.Tensor, *, compile: bool):
+    """A closed loop at x0 (n, 18) for the arm: one per (arm settings, checkpoint, mode, plant
+    spread) and process, reset for every shard, so that a compiled step is built once, and only
+    ever serves the loop it was built for (the contract of ``ClosedLoop(compile=True)``)."""
+    key = (p.model_dump_json(), id(model), compile, c.plant.active, c.trajectory)
+    cl = _LOOPS.get(key)
+    if cl is None:
+        if len(_LOOPS) >= 8:
+            _LOOPS.clear()
+        cl = _LOOPS[key] = _loop_class()(p, model, trajectory=c.trajectory, batch=x0.shape[0], x0=x0, compile=compile)
+    else:
+        cl.reset(trajectory=c.trajectory, seed=0, x0=x0)
+    return cl
 
 
 def run_shard(
@@ -104,11 +121,15 @@ def run_shard(
     models_dir: str | None = None,
     device: str = "cpu",
     tick: Callable[[int], None] | None = None,
+    compile: bool = False,
 ) -> dict:
     """Fly scenarios ``indices`` (n,) of arm ``arm_index``; returns {"rows": {column: (n,)},
     "bands": BandAccumulator.state()}.
 
     tick(k): called every few hundred steps with the steps done since the last call.
+    compile: fly ``torch.compile``'s step (about twice the eager rate at batch 1024 on CPU, after
+    a build of a minute or more per shard size and process). Its rounding differs from the
+    eager step's, so rows agree across engines and shardings only among runs of one mode.
     """
     from sim_core import dynamics
     from sim_core.reference import initial_reference
@@ -124,7 +145,7 @@ def run_shard(
     n = len(flown)
     x_ref0 = initial_reference(c.trajectory, p.physical)
     x0 = x_ref0.unsqueeze(0) + torch.as_tensor(d["e0"])
-    cl = _loop_class()(p, model, trajectory=c.trajectory, batch=n, x0=x0)
+    cl = _loop(c, arm_index, p, model, x0, compile=compile)
     plant = cl.plant
     if c.plant.active:
         P = p.physical
@@ -222,6 +243,7 @@ def run_local(
     models_dir: str | None = None,
     device: str = "cpu",
     progress: Callable[[int], None] | None = None,
+    compile: bool = False,
 ) -> Iterator[dict]:
     """Every (arm, shard) of the campaign in this process, yielded as each finishes."""
     if device != "cpu":
@@ -230,7 +252,7 @@ def run_local(
         raise ValueError(f"device {device!r}: the campaign engine runs on cpu only")
     for a in range(len(c.arms)):
         for idx in shards(c.scenarios, shard):
-            yield run_shard(c, a, idx, bound[a], models_dir=models_dir, tick=progress)
+            yield run_shard(c, a, idx, bound[a], models_dir=models_dir, tick=progress, compile=compile)
 
 
 def default_threads() -> int:

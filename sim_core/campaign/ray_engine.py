@@ -22,7 +22,7 @@ def _remote(ray):
     global _TASK
     if _TASK is None:
 
-        def shard_task(doc: dict, arm: int, indices: np.ndarray, bound, models_dir, num_cpus: int, fault_marker=None):
+        def shard_task(doc: dict, arm: int, indices: np.ndarray, bound, models_dir, num_cpus: int, fault_marker=None, compile=False):
             from sim_core.campaign.spec import Campaign
 
             if fault_marker is not None and not os.path.exists(fault_marker):
@@ -31,7 +31,7 @@ def _remote(ray):
                 os._exit(1)
             engine.set_threads(num_cpus)
             c = Campaign.model_validate(doc, context={"models_dir": models_dir})
-            return engine.run_shard(c, arm, indices, bound, models_dir=models_dir)
+            return engine.run_shard(c, arm, indices, bound, models_dir=models_dir, compile=compile)
 
         _TASK = ray.remote(shard_task)
     return _TASK
@@ -66,8 +66,13 @@ def run_ray(
     max_retries: int = 3,
     cpus_per_task: int = 1,
     fault_marker: str | None = None,
+    compile: bool = False,
 ) -> Iterator[dict]:
-    """Every (arm, shard) as a Ray task, yielded in the order they finish."""
+    """Every (arm, shard) as a Ray task, yielded in the order they finish.
+
+    fault_marker: a file path; the first task to find it missing creates it and kills its
+    worker (for testing the retry).
+    """
     ray, started = connect(address, workers)
     try:
         task = _remote(ray).options(num_cpus=cpus_per_task, max_retries=max_retries, retry_exceptions=False)
@@ -77,7 +82,7 @@ def run_ray(
         pending = {}
         for a in range(len(c.arms)):
             for idx in engine.shards(c.scenarios, shard):
-                ref = task.remote(doc_ref, a, idx, bounds[a], models_dir, cpus_per_task, fault_marker)
+                ref = task.remote(doc_ref, a, idx, bounds[a], models_dir, cpus_per_task, fault_marker, compile)
                 pending[ref] = len(idx)
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)

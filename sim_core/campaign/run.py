@@ -45,6 +45,7 @@ def run_campaign(
     figure: bool = True,
     max_retries: int = 3,
     ray_options: dict | None = None,
+    compile: bool = False,
 ) -> dict:
     """Fly campaign c; returns {"rows", "bands", "summary"} and writes them under ``out`` (if given).
 
@@ -52,6 +53,7 @@ def run_campaign(
     engine_name 'ray': shards as Ray tasks at ``address`` (None: a local instance with
     ``workers`` CPUs); every scenario's result is the same as on the local engine.
     ray_options: further keywords of ``ray_engine.run_ray`` (cpus_per_task, fault_marker).
+    compile: ``torch.compile`` the batched step (``engine.run_shard``).
     """
     if not 1 <= shard <= 65536:
         raise ValueError(f"shard: {shard} is outside [1, 65536]")
@@ -65,13 +67,13 @@ def run_campaign(
         bar = tqdm(total=total, desc="campaign", unit="step", unit_scale=True, mininterval=0.5)
     tick = bar.update if bar is not None else None
     if engine_name == "local":
-        parts = engine.run_local(c, bl, shard=shard, models_dir=models_dir, device=device, progress=tick)
+        parts = engine.run_local(c, bl, shard=shard, models_dir=models_dir, device=device, progress=tick, compile=compile)
     elif engine_name == "ray":
         if device != "cpu":
             raise ValueError("--device: the Ray engine runs on cpu only")
         from sim_core.campaign import ray_engine
 
-        parts = ray_engine.run_ray(c, bl, shard=shard, address=address, workers=workers, models_dir=models_dir, progress=tick, max_retries=max_retries, **(ray_options or {}))
+        parts = ray_engine.run_ray(c, bl, shard=shard, address=address, workers=workers, models_dir=models_dir, progress=tick, max_retries=max_retries, compile=compile, **(ray_options or {}))
     else:
         raise ValueError(f"unknown engine {engine_name!r}; choose local or ray")
     grid = results.grid(c, engine.arm_params(c, 0).dt)
