@@ -66,18 +66,32 @@ def run_bench(*, steps: int = 2000, batch: int = 1024, compile: bool = True, tra
 
 def bench_campaign(*, batch: int = 1024, duration: float = 2.0, ray_engine: bool = True, workers: int = 2, compile: bool = False) -> dict:
     """The campaign engine's speed: scenario-steps per second of one shard of ``batch`` scenarios
-    (figure-8, paper preset, the paper's noise, UDE on), the bound and the reductions included;
-    with ``ray_engine``, a local Ray instance's start-up and its throughput on the same campaign
-    (two shards per worker) as a ratio to the local engine's."""
+    (figure-8, paper preset, the paper's noise, UDE on), the bound and the reductions included.
+
+    ``campaign_traj_steps_per_s_eager`` always; with ``compile`` also the compiled step's
+    (``campaign_traj_steps_per_s``, its build timed apart; else the eager figure); with
+    ``ray_engine``, a local Ray instance's start-up and its eager throughput on the same campaign
+    (two shards per worker) as a ratio to the local eager engine's.
+    """
     from sim_core.campaign import run_campaign, spec
 
     torch.set_num_threads(1)
     c = spec.parse({"scenarios": batch, "duration": duration, "seed": 0, "checkpoint": str(AUTHORS), "arms": [{"name": "ude", "ude": True}]})
     steps = batch * int(round(duration / 0.01))
+    res: dict = {"campaign_batch": batch}
     t0 = time.perf_counter()
-    run_campaign(c, shard=batch, compile=compile)
+    run_campaign(c, shard=batch)
     local_s = time.perf_counter() - t0
-    res = {"campaign_batch": batch, "campaign_traj_steps_per_s": round(steps / local_s, 1), "campaign_compile": compile}
+    res["campaign_traj_steps_per_s_eager"] = round(steps / local_s, 1)
+    if compile:  # the build, once per process and shard size, is timed apart from the flying
+        t0 = time.perf_counter()
+        run_campaign(c.model_copy(update={"duration": 0.02}), shard=batch, compile=True)
+        res["campaign_compile_s"] = round(time.perf_counter() - t0, 1)
+        t0 = time.perf_counter()
+        run_campaign(c, shard=batch, compile=True)
+        res["campaign_traj_steps_per_s"] = round(steps / (time.perf_counter() - t0), 1)
+    else:
+        res["campaign_traj_steps_per_s"] = res["campaign_traj_steps_per_s_eager"]
     if ray_engine:
         try:
             import ray
@@ -89,11 +103,11 @@ def bench_campaign(*, batch: int = 1024, duration: float = 2.0, ray_engine: bool
             ray.get(ray.remote(lambda: 0).remote())
             res["ray_startup_s"] = round(time.perf_counter() - t0, 2)
             t0 = time.perf_counter()
-            run_campaign(c, engine_name="ray", shard=max(8, batch // (2 * workers)), compile=compile)
+            run_campaign(c, engine_name="ray", shard=max(8, batch // (2 * workers)))
             ray_s = time.perf_counter() - t0
         finally:
             ray.shutdown()
         res["ray_workers"] = workers
         res["ray_traj_steps_per_s"] = round(steps / ray_s, 1)
-        res["ray_over_local"] = round(local_s / ray_s, 3)
+        res["ray_over_local_eager"] = round(local_s / ray_s, 3)
     return res
