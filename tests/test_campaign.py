@@ -251,3 +251,11 @@ def test_local_engine_needs_no_ray():
     code = "import sys; sys.modules['ray'] = None\nimport sim_core.campaign as c, sim_core.campaign.engine, sim_core.campaign.run\nprint('ok')"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}, timeout=120)
     assert r.returncode == 0 and "ok" in r.stdout, r.stderr
+
+
+def test_bench_reports_the_campaign_rate():
+    from sim_core.bench import bench_campaign
+
+    res = bench_campaign(batch=8, duration=0.05, ray_engine=False)
+    assert res["campaign_batch"] == 8 and res["campaign_traj_steps_per_s"] > 0
+    assert res["campaign_traj_steps_per_s"] == res["campaign_traj_steps_per_s_eager"]
