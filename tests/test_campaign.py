@@ -133,13 +133,14 @@ def test_short_shards_match_long_ones():
         same_tables({k: v[lo:hi] for k, v in whole.items()}, part)
 
 
-def test_row_plant_flies_like_simulate_with_that_plant():
+@pytest.mark.parametrize("attitude", [True, False])
+def test_row_plant_flies_like_simulate_with_that_plant(attitude):
     from sim_core import preset, simulate
     from sim_core.params import DisturbanceParams, NoiseParams
 
     d = doc(
         scenarios=8, duration=0.5, noise={"kind": "none"}, wind={}, initial_error={"scale": 0.0},
-        plant={"m_p": [0.7, 1.4], "m_q": [0.8, 1.2], "l": [0.9, 1.1]}, arms=[{"name": "a"}],
+        plant={"m_p": [0.7, 1.4], "m_q": [0.8, 1.2], "l": [0.9, 1.1]}, arms=[{"name": "a", "attitude": attitude}],
     )
     c = spec.parse(d)
     rows = engine.run_shard(c, 0, np.arange(8), Bound(0.1, 10.0, 0.5, 1.0))["rows"]
@@ -147,7 +148,7 @@ def test_row_plant_flies_like_simulate_with_that_plant():
     p = p.model_copy(update={"disturbance": DisturbanceParams(constant=tuple(spec.draw(c, 2)["delta_c"]), noise=NoiseParams(kind="none"))})
     P = p.physical
     plant = {"physical": {"m_p": P.m_p * rows["plant_m_p_factor"][2], "m_q": P.m_q * rows["plant_m_q_factor"][2], "l": P.l * rows["plant_l_factor"][2]}}
-    tr = simulate("figure8", duration=0.5, params=p, plant=plant, batch=8).to_npz_dict()
+    tr = simulate("figure8", duration=0.5, params=p, plant=plant, batch=8, attitude=attitude).to_npz_dict()
     e = np.linalg.norm(tr["payload_error"][0], axis=-1)  # (B, N, 3) -> row 0
     assert abs(e[-1] - rows["final_error_m"][2]) < 1e-9
     assert abs(e.max() - rows["max_error_m"][2]) < 1e-9
