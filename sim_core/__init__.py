@@ -10,7 +10,9 @@ The public surface, for scripts and notebooks:
 - ``ClosedLoop(params, model, trajectory=..., batch=...)``: the stepping object (``step``,
   ``run``, ``reset``, ``set_ude``, ``set_model``, ``snapshot``);
 - ``simulate(trajectory, duration=..., ...)``: run headless and get the ``Traces``, whose
-  ``to_npz_dict()`` gives numpy arrays and ``plot(path)`` the paper-style figure.
+  ``to_npz_dict()`` gives numpy arrays and ``plot(path)`` the paper-style figure;
+- ``sim_core.campaign``: Monte-Carlo campaigns (``load(path)``, ``run_campaign(campaign, out)``),
+  imported on its own.
 
 Examples are in ``examples/`` of the repository.
 """
