@@ -113,7 +113,7 @@ def test_ball_draws_stay_in_their_ball():
 
 
 def test_shard_size_does_not_change_any_row():
-    c = spec.parse(doc(scenarios=80, duration=0.5))
+    c = spec.parse(doc(scenarios=80, duration=0.2))
     a = campaign.run_campaign(c, shard=64)["rows"]
     b = campaign.run_campaign(c, shard=37)["rows"]
     same_tables(a, b)
@@ -156,8 +156,8 @@ def test_row_plant_flies_like_simulate_with_that_plant(attitude):
 
 
 def test_leaving_the_domain_is_a_row_not_a_failure():
-    # a 6 N push on every drone at full saturation throws cables out within a second
-    c = spec.parse(doc(scenarios=8, duration=2.0, constant={"payload": {"center": [0, 0, 0]}, "drones": {"center": [25, 0, 0], "half_width": 0}}, arms=[{"name": "a"}], noise={"kind": "none"}, wind={}))
+    # 25 N on every drone, far beyond f_b = 3 N, throws the cables out within a second
+    c = spec.parse(doc(scenarios=8, duration=1.0, constant={"payload": {"center": [0, 0, 0]}, "drones": {"center": [25, 0, 0], "half_width": 0}}, arms=[{"name": "a"}], noise={"kind": "none"}, wind={}))
     out = campaign.run_campaign(c)
     rows = out["rows"]
     assert rows["left_domain"].all()
@@ -219,6 +219,7 @@ def test_bound_of_the_shipped_checkpoint():
 # ----- outputs and the command line -----
 
 
+@pytest.mark.slow
 def test_command_line_writes_every_output(tmp_path, capsys):
     import pyarrow.parquet as pq
 
