@@ -13,7 +13,9 @@ The public surface, for scripts and notebooks:
   whose ``to_npz_dict()`` gives numpy arrays and ``plot(path)`` the paper-style figure;
   ``plant`` (``PlantParams``) flies a plant apart from the model;
 - ``load_scenario(path)`` / ``Scenario`` and ``run_scenario(scenario)``: a run and its timeline
-  of events as a YAML or JSON document (``sim_core.recording`` replays recorded runs).
+  of events as a YAML or JSON document (``sim_core.recording`` replays recorded runs);
+- ``sim_core.campaign``: Monte-Carlo campaigns (``load(path)``, ``run_campaign(campaign, out)``),
+  imported on its own.
 
 Examples are in ``examples/`` of the repository.
 """
