@@ -10,6 +10,8 @@ import json
 import sys
 from typing import Any
 
+from sim_core.ccm.device import DEVICES
+
 EXIT_ERROR = 2
 
 
@@ -42,6 +44,12 @@ def add_parsers(subparsers: Any) -> None:
     tp.add_argument("--quiet", action="store_true", help="no progress bar")
     group = tp.add_argument_group("config fields (override the file)")
     for name, field in TrainConfig.model_fields.items():
+        if name == "device":
+            group.add_argument(
+                "--device", dest="cfg_device", choices=DEVICES, default=None,
+                help=f"{field.description} (default {field.default}; the config file may name cuda:N)",
+            )
+            continue
         # Values stay strings here; pydantic converts and validates them with the file's.
         # argparse %-formats help strings, so a literal "%" in a description must be doubled.
         text = f"{field.description or name} (default {field.default})".replace("%", "%%")
@@ -64,7 +72,16 @@ def add_parsers(subparsers: Any) -> None:
     cp.add_argument("--seed", type=int, default=0, help="seed of the certification stream")
     cp.add_argument("--no-envelope", action="store_true", help="skip the reference-trajectory envelope")
     cp.add_argument("--horizon", type=float, default=63.0, help="span of the references [s] (default 63)")
-    cp.add_argument("--json", action="store_true", help="print the report as JSON")
+    cp.add_argument(
+        "--confidence", type=float, default=0.999,
+        help="confidence of the Clopper-Pearson bound on the violation probability (default 0.999)",
+    )
+    cp.add_argument("--device", choices=DEVICES, default="cpu", help="where the conditions are evaluated (default cpu)")
+    cp.add_argument(
+        "--exact", action="store_true", help="evaluate every sample in float64 (slow) instead of screening in float32"
+    )
+    cp.add_argument("--quiet", action="store_true", help="no progress bar")
+    cp.add_argument("--json", action="store_true", help="print the report as JSON (stdout; progress goes to stderr)")
     cp.add_argument("--plot", metavar="F.png", help="histogram of the largest eigenvalues")
     cp.set_defaults(func=cmd_certify)
 
@@ -72,11 +89,14 @@ def add_parsers(subparsers: Any) -> None:
 def cmd_train(args: argparse.Namespace) -> int:
     from sim_core.ccm.train import TrainError, load_config, train
 
+    from sim_core.ccm.device import DeviceError, select_device
+
     overrides = {k[4:]: v for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
     try:
         cfg = load_config(args.config, overrides)
+        select_device(cfg.device)
         card = train(cfg, args.out, resume=args.resume, progress=not args.quiet)
-    except (ValueError, TrainError, OSError) as e:
+    except (ValueError, TrainError, OSError, DeviceError) as e:
         return _fail("train", str(e))
     except KeyboardInterrupt:
         return _fail("train", "interrupted; resume with --resume")
@@ -102,6 +122,12 @@ def _format(report: dict[str, Any]) -> str:
             f"{name:>22}: n {r['n']}  p1 {r['p1']:.4f}  p1(lam=0) {r['p1_lam0']:.4f}  p2 {r['p2']:.4f}"
             f"  C2 {r['c2_residual']:.3g} (max {r['c2_max_abs']:.3g})"
         )
+        if "k" in r:
+            conf = s.get("confidence", 0.999)
+            lines.append(
+                f"{'':>22}  violations k {r['k']} of {r['n']} (lam=0: {r['k_lam0']});"
+                f" P(violation) <= {r['cp_upper']:.3g} (lam=0: {r['cp_upper_lam0']:.3g}) at {conf:.4g} confidence"
+            )
         if q:
             q0 = r["max_eig_quantiles_lam0"]
             lines.append(
@@ -117,6 +143,7 @@ def cmd_certify(args: argparse.Namespace) -> int:
     from sim_core.assets import checkpoint_path, models_dir
     from sim_core.ccm import certify as cert
     from sim_core.ccm.checkpoint import CheckpointError, load_checkpoint
+    from sim_core.ccm.device import select_device
 
     if args.samples < 1:
         return _fail("certify", f"--samples must be positive (got {args.samples})")
@@ -124,7 +151,10 @@ def cmd_certify(args: argparse.Namespace) -> int:
         return _fail("certify", f"--lambda must be >= 0 (got {args.lam})")
     if args.horizon <= 0:
         return _fail("certify", f"--horizon must be positive (got {args.horizon})")
+    if not 0.0 < args.confidence < 1.0:
+        return _fail("certify", f"--confidence must be strictly between 0 and 1 (got {args.confidence})")
     try:
+        device = select_device(args.device)
         path = checkpoint_path(args.checkpoint, models_dir(args.models_dir))
         model, info = load_checkpoint(path, f_b=args.f_b, a=args.a)
         report = cert.certify(
@@ -134,6 +164,10 @@ def cmd_certify(args: argparse.Namespace) -> int:
             seed=args.seed,
             envelope=not args.no_envelope,
             horizon_s=args.horizon,
+            confidence=args.confidence,
+            exact=args.exact,
+            device=device,
+            progress=not args.quiet,
         )
         if args.plot:
             cert.plot_histogram(report, args.plot)

@@ -137,3 +137,69 @@ def loop_jacobian(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor, *
             )
             rows.append(torch.zeros_like(x) if g is None else g)
     return torch.stack(rows, 1).unflatten(1, y.shape[1:])
+
+
+
+def _tension_form(x: torch.Tensor, p: PhysicalParams, *, with_input: bool) -> torch.Tensor:
+    """Accelerations f[9:18] (B, 9) of the cable-tension form of ``dynamics.xdot``, or with
+    with_input the input matrix b = G[9:18] (B, 9, 9) (xdot is affine in zeta: b is its
+    zeta-part, one right-hand side per unit force).
+
+    The tensions solve A T = ldot2 + l_j . F_j / m_q - l_j . F_p / m_p by 3x3 Cramer solves
+    (pointwise work only, no LAPACK), which keeps forward-mode derivatives cheap.
+    """
+    from sim_core.dynamics import solve3
+
+    B = x.shape[0]
+    r = x[:, CABLE_PROJ].unflatten(-1, (3, 2))
+    z = torch.sqrt(p.l * p.l - (r * r).sum(-1))
+    lvec = torch.cat([r, z.unsqueeze(-1)], -1)  # (B, 3, 3)
+    n = lvec / p.l
+    eye3 = torch.eye(3, dtype=x.dtype, device=x.device)
+    A = (lvec @ n.transpose(-1, -2)) / p.m_p + (p.l / p.m_q) * eye3
+    if with_input:
+        # right-hand side 3j + c: a unit force on drone j along axis c
+        rhs = (lvec.unsqueeze(-2) * eye3.view(1, 3, 3, 1)).flatten(-2) / p.m_q  # (B, 3, 9)
+        T = solve3(A.unsqueeze(1), rhs.transpose(-1, -2))  # (B, 9, 3)
+        a_p = (T @ n) / p.m_p  # (B, 9, 3)
+        F = torch.eye(9, dtype=x.dtype, device=x.device).view(1, 9, 3, 3)
+        ldd = (F - T.unsqueeze(-1) * n.unsqueeze(1)) / p.m_q - a_p.unsqueeze(-2)  # (B, 9, 3, 3)
+        return torch.cat([a_p, ldd[..., :2].flatten(-2)], -1).transpose(-1, -2)
+    v = x[:, 12:18].unflatten(-1, (3, 2))
+    zd = -(r * v).sum(-1) / z
+    g_p = -p.m_p * p.g  # F_p = [0, 0, g_p] without disturbance
+    T = solve3(A, (v * v).sum(-1) + zd * zd - lvec[..., 2] * (g_p / p.m_p))  # (B, 3)
+    a_p = (T.unsqueeze(-1) * n).sum(-2)
+    a_p = torch.cat([a_p[:, :2], a_p[:, 2:] + g_p], -1) / p.m_p
+    ldd = -T.unsqueeze(-1) * n / p.m_q - a_p.unsqueeze(-2)
+    return torch.cat([a_p, ldd[..., :2].flatten(1)], -1)
+
+
+def _batched_jvp(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor, cols: list[int]):
+    """fn(x) and its derivatives along the unit vectors e_k, k in cols, in one call on the
+    stacked batch: x (B, n) -> (fn(x), (len(cols), *fn(x).shape))."""
+    B, k = x.shape[0], len(cols)
+    tangent = x.new_zeros(k, B, x.shape[1])
+    tangent[torch.arange(k), :, torch.tensor(cols)] = 1.0
+    y, dy = torch.func.jvp(fn, (x.repeat(k, 1),), (tangent.flatten(0, 1),))
+    return y[:B], dy.unflatten(0, (k, B))
+
+
+def dynamics_terms_fast(x: torch.Tensor, p: PhysicalParams, *, chunk: int = 4096) -> DynamicsTerms:
+    """``dynamics_terms`` by the cable-tension form: the same terms to rounding (about 1e-15
+    relative) at a fraction of the cost. The certifier screens with it and decides the samples
+    near a boundary with ``dynamics_terms``.
+
+    x: (B, 18). b depends on the cable projections r only, f[9:] on r and the cable rates.
+    """
+    r_cols = list(range(CABLE_PROJ.start, CABLE_PROJ.stop))
+    parts = []
+    for xc in x.split(chunk):
+        B = xc.shape[0]
+        fv, dfk = _batched_jvp(lambda xx: _tension_form(xx, p, with_input=False), xc, r_cols + list(range(12, 18)))
+        b, dbk = _batched_jvp(lambda xx: _tension_form(xx, p, with_input=True), xc, r_cols)
+        dfk = dfk.permute(1, 2, 0)  # (B, 9, 12)
+        dfv = torch.cat([dfk[..., :N_CABLE], xc.new_zeros(B, 9, 3), dfk[..., N_CABLE:]], -1)  # f ignores v_p
+        f = torch.cat([xc[:, VELOCITIES], fv], -1)
+        parts.append(DynamicsTerms(f, b, dfv, dbk.permute(1, 2, 0, 3)))
+    return DynamicsTerms.cat(parts)
