@@ -144,8 +144,13 @@ def cmd_simulate(args) -> int:
     )
     rate = traces.count / (time.perf_counter() - t0)
     tr = traces.to_npz_dict()
+    cert = {}
+    if args.certificate:
+        from sim_core.run import certificate_signals
+
+        cert = certificate_signals(tr, model, params, trajectory=args.trajectory, reference=args.reference)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(args.out, **tr, alive=traces.alive.numpy(), meta=json.dumps(params.model_dump()))
+    np.savez_compressed(args.out, **tr, **cert, alive=traces.alive.numpy(), meta=json.dumps(params.model_dump()))
     if args.csv:
         _write_csv(args.csv, tr, SIGNALS)
     if args.plot:
@@ -244,6 +249,12 @@ def add_parsers(sub) -> None:
         "--network-dtype",
         choices=("float32", "float64"),
         help="precision of the flown networks (default: the preset's, float32; the rest of the loop is float64)",
+    )
+    sp.add_argument(
+        "--certificate",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="add the contraction certificate along the run to the npz: ccm_max_eig (> 0 where the condition fails) and ccm_energy (about 1 ms per recorded state; default on)",
     )
     sp.add_argument("--out", required=True, metavar="traces.npz")
     sp.add_argument("--csv", metavar="traces.csv")

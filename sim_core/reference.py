@@ -92,6 +92,13 @@ def flat_reference(name: str, t: torch.Tensor, p: PhysicalParams) -> tuple[torch
     return x, k.flatten(1)
 
 
+def reference_feedforward(name: str, t: torch.Tensor, p: PhysicalParams, mode: ReferenceMode = "rk4") -> torch.Tensor:
+    """The k*(t) a ``ReferenceStream`` of that mode feeds the loop: t (N,) -> (N, 9)."""
+    if mode == "flat":
+        return flat_reference(name, t, p)[1]
+    return feedforward(name, t, p)
+
+
 def reference_step(p: PhysicalParams, dt: float):
     """One RK4 step of the undisturbed model under k*: step(x (1, 18), k (3, 9) at the stage
     times) -> (1, 18)."""
@@ -126,9 +133,7 @@ class ReferenceStream:
         self._rk4 = reference_step(p, dt)
 
     def _ff(self, t: torch.Tensor) -> torch.Tensor:
-        if self.mode == "flat":
-            return flat_reference(self.name, t, self.p)[1]
-        return feedforward(self.name, t, self.p)
+        return reference_feedforward(self.name, t, self.p, self.mode)
 
     def stage_feedforward(self, i: int) -> torch.Tensor:
         """k* at the three stage times of step i: (3, 9)."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
 import torch
 
 from sim_core import assets
@@ -68,3 +69,30 @@ def simulate(
         batch = x0.shape[0] if x0.dim() == 2 else batch
     cl = ClosedLoop(p, model, trajectory=trajectory, batch=batch, x0=x0, seed=seed, reference_mode=reference, compile=compile)
     return cl.run(int(round(duration / p.dt)), progress=progress, stop_when_all_dead=False)
+
+
+def certificate_signals(
+    traces: dict[str, np.ndarray],
+    model: CCMModel,
+    params: SimParams,
+    *,
+    trajectory: str,
+    reference: ReferenceMode = "rk4",
+    lam: float = 0.5,
+) -> dict[str, np.ndarray]:
+    """The contraction certificate along a recorded run (``Traces.to_npz_dict()``'s layout):
+    ``ccm_max_eig`` and ``ccm_energy``, (N,) or (B, N), from ``sim_core.ccm.monitor``.
+
+    Evaluated in float64 with the checkpoint's metric and the law the run flew (the preset's
+    f_b and a), at the recorded x, x* and the feed-forward k*(t_i) the loop used.
+    """
+    from sim_core.ccm.monitor import flown_model, trace_certificate
+    from sim_core.reference import reference_feedforward
+
+    c = params.controller
+    t = torch.as_tensor(traces["t"], dtype=torch.float64)
+    k = reference_feedforward(trajectory, t, params.physical, reference).numpy()  # (N, 9)
+    x = traces["x"]
+    k = np.broadcast_to(k, (*x.shape[:-1], 9))
+    eig, energy = trace_certificate(flown_model(model, f_b=c.f_b, a=c.a), x, traces["x_ref"], k, lam=lam, p=params.physical)
+    return {"ccm_max_eig": eig, "ccm_energy": energy}
