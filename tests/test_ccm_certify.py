@@ -63,6 +63,10 @@ def test_shipped_default_has_a_matching_card():
     assert card["sha256"] == hashlib.sha256(DEFAULT_CHECKPOINT.read_bytes()).hexdigest()
     assert card["config"]["f_b"] == 3.0 and card["config"]["a"] == 0.3
     assert card["certification"]["training_distribution"]["n"] >= 32768
+    for name in ("training_distribution", "envelope"):
+        c = card["certification"][name]
+        assert c["k"] == round((1 - c["p1"]) * c["n"]) and c["k_lam0"] == round((1 - c["p1_lam0"]) * c["n"])
+        assert c["cp_upper"] == clopper_pearson_upper(c["k"], c["n"], card["certification"]["settings"]["confidence"])
     assert card["train_wall_s"] < 30 * 60
     assert Path(DEFAULT_CHECKPOINT).stat().st_size < 5 * 1024 * 1024
 
@@ -167,3 +171,25 @@ def test_a_screen_that_misses_its_bound_falls_back_to_float64(monkeypatch):
         res = cert.evaluate_screened(model, *raw, lam=0.5, p=P)
     ref = cert.evaluate(model, Samples.build(*raw, P), lam=0.5)
     assert res["recomputed"] == 256 and res["k"] == ref["k"] and res["max_eig_quantiles"] == ref["max_eig_quantiles"]
+
+
+@pytest.mark.slow  # two sets of 32768 samples and the 63 s references: 1-3 min on a loaded 2-core machine
+@pytest.mark.skipif(not DEFAULT_CHECKPOINT.is_file(), reason="no shipped default checkpoint")
+def test_certify_reproduces_the_shipped_card(capsys):
+    from sim_core.ccm import cli
+
+    card = json.loads(DEFAULT_CHECKPOINT.with_suffix(".json").read_text())["certification"]
+    s = card["settings"]
+    argv = ["certify", str(DEFAULT_CHECKPOINT), "--samples", str(s["samples"]), "--seed", str(s["seed"]),
+            "--lambda", str(s["lam"]), "--horizon", str(s["horizon_s"]), "--confidence", str(s["confidence"]), "--json"]
+    assert cli.main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["settings"] == s
+    for name in ("training_distribution", "envelope"):
+        got, want = out[name], card[name]
+        assert set(got) == set(want)
+        for k in ("n", "lam", "p1", "p1_lam0", "p2", "k", "k_lam0", "cp_upper", "cp_upper_lam0", "c2_residual", "c2_max_abs", "finite"):
+            assert got[k] == want[k], (name, k)
+        for key in ("max_eig_quantiles", "max_eig_quantiles_lam0", "max_rate_quantiles"):
+            # float32 screen values: another CPU's kernels may round differently
+            assert got[key] == pytest.approx(want[key], abs=1e-6), (name, key)

@@ -180,7 +180,7 @@ def _batched_jvp(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor, co
     stacked batch: x (B, n) -> (fn(x), (len(cols), *fn(x).shape))."""
     B, k = x.shape[0], len(cols)
     tangent = x.new_zeros(k, B, x.shape[1])
-    tangent[torch.arange(k), :, torch.tensor(cols)] = 1.0
+    tangent[torch.arange(k, device=x.device), :, torch.tensor(cols, device=x.device)] = 1.0
     y, dy = torch.func.jvp(fn, (x.repeat(k, 1),), (tangent.flatten(0, 1),))
     return y[:B], dy.unflatten(0, (k, B))
 

@@ -26,6 +26,7 @@ from tqdm import tqdm
 from sim_core.ccm import certify as cert
 from sim_core.ccm.checkpoint import CheckpointError, load_plain, save_checkpoint
 from sim_core.ccm.data import Samples, generator, sample_training
+from sim_core.ccm.device import DeviceError, select_device
 from sim_core.ccm.losses import batch_loss, model_loss
 from sim_core.ccm.model import ARCHS, CCMModel, build_model
 from sim_core.params import PhysicalParams
@@ -188,9 +189,10 @@ def train(
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     dtype = torch.float32 if cfg.dtype == "float32" else torch.float64
-    device = torch.device(cfg.device)
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise TrainError(f"device {cfg.device} requested but CUDA is not available")
+    try:
+        device = select_device(cfg.device)
+    except DeviceError as e:
+        raise TrainError(str(e)) from None
     cfg_json = cfg.model_dump_json()
     version = code_version()  # of the code as loaded now, not as it may be when the run ends
 
@@ -307,18 +309,25 @@ def train(
         "platform": f"{platform.machine()} {platform.system()}, {torch.get_num_threads()} threads",
     }
     if cfg.certify_samples:
-        t1 = time.perf_counter()
-        rep = cert.certify(
-            final, samples=cfg.certify_samples, lam=cfg.lam, seed=cfg.seed,
-            horizon_s=cfg.certify_horizon_s, p=p,
-        )
-        card["certification"] = cert.public(rep)
-        card["certification"]["wall_s"] = time.perf_counter() - t1
+        card["certification"] = certification(final, cfg, p=p, device=device, progress=progress)
     card["wall_s"] = wall_prev + time.perf_counter() - t0
     sha = save_checkpoint(out, final, card=card)
     card_path(out).write_text(json.dumps({**card, "checkpoint": out.name, "sha256": sha}, indent=2) + "\n")
     sp.unlink(missing_ok=True)
     return {**card, "checkpoint": str(out), "sha256": sha}
+
+
+def certification(
+    model: CCMModel, cfg: TrainConfig, *, p: PhysicalParams, device: torch.device | str = "cpu", progress: bool = False
+) -> dict[str, Any]:
+    """The card's certification section: ``certify`` at the config's samples, lambda, seed and
+    horizon (the ``certify`` stream), with its wall time."""
+    t1 = time.perf_counter()
+    rep = cert.certify(
+        model, samples=cfg.certify_samples, lam=cfg.lam, seed=cfg.seed,
+        horizon_s=cfg.certify_horizon_s, p=p, device=device, progress=progress,
+    )
+    return {**cert.public(rep), "wall_s": time.perf_counter() - t1}
 
 
 def _to_device(s: Samples, device: torch.device) -> Samples:
