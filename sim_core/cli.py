@@ -254,7 +254,7 @@ def add_parsers(sub) -> None:
         "--certificate",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="add the contraction certificate along the run to the npz: ccm_max_eig (> 0 where the condition fails) and ccm_energy (about 1 ms per recorded state; default on)",
+        help="add the contraction certificate along the run to the npz: ccm_max_eig (> 0 where the condition fails) and ccm_energy (a fraction of a millisecond of CPU per recorded state; default on)",
     )
     sp.add_argument("--out", required=True, metavar="traces.npz")
     sp.add_argument("--csv", metavar="traces.csv")

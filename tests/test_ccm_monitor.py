@@ -31,8 +31,9 @@ def _points(n: int = 48):
 def test_monitor_gives_the_certifiers_numbers_at_the_same_points():
     x, x_ref, u_ref = _points()
     for model in (load(), load_checkpoint(AUTHORS, f_b=5.0)[0]):
-        cert = certificate(model, x, x_ref, u_ref, lam=0.5)
         ref = evaluate(model, Samples.build(x, x_ref, u_ref, P), lam=0.5)
+        assert torch.equal(certificate(model, x, x_ref, u_ref, lam=0.5, exact_terms=True).max_eig, ref["max_eig"])
+        cert = certificate(model, x, x_ref, u_ref, lam=0.5)
         assert torch.allclose(cert.max_eig, ref["max_eig"], rtol=0, atol=1e-12)
         assert torch.equal(cert.violated, ~(ref["max_eig"] < 0))
         e = (x - x_ref).unsqueeze(-1)

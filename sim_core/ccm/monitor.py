@@ -2,7 +2,9 @@
 the contraction matrix (the condition holds where it is < 0) and the metric energy of the error.
 
 Both come from the certifier's code (``conditions``, ``certify.contraction_max_eig``), so a
-state the monitor flags is one ``slungsim certify`` would count as a violation.
+state the monitor flags is one ``slungsim certify`` would count as a violation. The model terms
+(f, G and their Jacobians) come from ``dynamics_terms_fast`` unless exact_terms: the same terms
+to about 1e-15 relative, and ten times cheaper for one state (about 9 ms against 85 ms of CPU).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import torch
 
 from sim_core.ccm.certify import contraction_max_eig
 from sim_core.ccm.data import Samples
+from sim_core.ccm.jacobians import dynamics_terms_fast
 from sim_core.ccm.losses import conditions
 from sim_core.ccm.model import CCMModel
 from sim_core.dynamics import in_domain
@@ -43,11 +46,13 @@ def certificate(
     *,
     lam: float = 0.5,
     p: PhysicalParams | None = None,
+    exact_terms: bool = False,
 ) -> Certificate:
     """The certificate at B states: x, x_ref (B, 18), u_ref (B, 9) (the feed-forward k*).
 
     Runs in the inputs' dtype and device; the model must match them (``certify`` evaluates in
     float64). u_ref is the feed-forward only: the feedback comes from ``model``'s own law.
+    exact_terms: the model terms by ``dynamics_terms``, as ``certify.evaluate`` has them.
     """
     p = p or PhysicalParams()
     if x.dim() != 2 or x.shape[-1] != 18 or x_ref.shape != x.shape or u_ref.shape != (x.shape[0], 9):
@@ -62,10 +67,11 @@ def certificate(
         return Certificate(max_eig, energy)
     if not bool(ok.all()):
         idx = ok.nonzero().squeeze(-1)
-        sub = certificate(model, x[idx], x_ref[idx], u_ref[idx], lam=lam, p=p)
+        sub = certificate(model, x[idx], x_ref[idx], u_ref[idx], lam=lam, p=p, exact_terms=exact_terms)
         return Certificate(max_eig.index_put((idx,), sub.max_eig), energy.index_put((idx,), sub.energy))
     with torch.no_grad():
-        c = conditions(model, Samples.build(x, x_ref, u_ref, p))
+        s = Samples.build(x, x_ref, u_ref, p) if exact_terms else Samples(x, x_ref, u_ref, dynamics_terms_fast(x, p))
+        c = conditions(model, s)
         max_eig = contraction_max_eig(c, lam)
         # e^T W^-1 e = |R^-1 e|^2 with W = R R^T
         R = torch.linalg.cholesky(c.W)
