@@ -51,6 +51,10 @@ def test_shipped_default_meets_the_thresholds():
     # the issue's thresholds on the authors' distribution
     assert td["p1"] >= 0.95 and td["p1_lam0"] >= 0.99 and td["p2"] >= 0.99
     assert td["c2_max_abs"] < 1e-10
+    assert rep["settings"]["c2_evaluated"] is False
+    # evaluated, C2 is zero in the structured metric: what the screen relies on to skip it
+    exact = certify(load(), samples=256, envelope=False, seed=11, exact=True)
+    assert exact["settings"]["c2_evaluated"] is True and exact["training_distribution"]["c2_max_abs"] == 0.0
     # around the references (on and near x*, which the authors' distribution never samples)
     assert env["p1_lam0"] >= 0.97 and env["p1"] >= 0.8 and env["p2"] >= 0.99
 
@@ -154,6 +158,7 @@ def test_screened_certificate_has_the_float64_verdicts():
                     assert fast[key][q] == pytest.approx(v, abs=1e-4), (name, key, q)
             assert fast["c2_residual"] == pytest.approx(ref["c2_residual"], rel=1e-4, abs=1e-12)
             assert fast["recomputed"] < 0.05 * fast["n"]
+            assert fast["c2_evaluated"] == (name == "authors")  # the structured metric builds C2 in
 
 
 def test_a_screen_that_misses_its_bound_falls_back_to_float64(monkeypatch):

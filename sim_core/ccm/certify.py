@@ -17,6 +17,10 @@ verdicts and counts (p1, p2, k) at a fraction of the cost: it screens every samp
 and recomputes in float64, by ``evaluate``'s code, each sample whose float32 value is within
 its error bound (``margins``) of 0. Its quantiles come from the screened values (float64 where
 recomputed), within about 1e-4 of the float64 ones relative to the matrices' spectral radius.
+For an architecture with C2 built in (``c2_by_construction``) the screen does not evaluate C2:
+the metric's position block depends on the cable projections only, which G's columns never
+move, so C2 is zero in any precision; the report then says ``c2_evaluated: false``. Skipping
+it takes about a fifth off the screen. ``evaluate`` (``exact``) always evaluates it.
 """
 
 from __future__ import annotations
@@ -182,7 +186,8 @@ def evaluate_screened(
     verdicts and counts; quantiles and the C2 figures from the float32 pass.
 
     Returns ``evaluate``'s dict (the raw ``max_eig`` and ``max_rate`` are float32-accurate
-    except where recomputed) plus ``"recomputed"``, the number of samples decided in float64.
+    except where recomputed) plus ``"recomputed"``, the number of samples decided in float64,
+    and ``"c2_evaluated"`` (False: C2 is built into the architecture and was not evaluated).
     """
     device = torch.device(device)
     n = x.shape[0]
@@ -196,14 +201,15 @@ def evaluate_screened(
         for i in tqdm(chunks, desc=f"{desc}: float32 screen", unit="chunk", disable=not progress, file=sys.stderr, leave=False):
             xc, xrc, urc = (t[i : i + SCREEN_CHUNK].to(device=device, dtype=torch.float32) for t in (x, x_ref, u_ref))
             s = Samples(xc, xrc, urc, dynamics_terms_fast(xc, p, chunk=SCREEN_CHUNK))
-            c = conditions(m32, s, with_c2=True)
+            c = conditions(m32, s, with_c2=not model.c2_by_construction)
             v, r = screen_values(c, lam)
             for k in VALUES:
                 vals[k].append(v[k].double())
                 rads[k].append(r[k].double())
-            c2 = c.C2.double()
-            c2_sq = c2_sq + c2.square().sum()
-            c2_max = torch.maximum(c2_max, c2.abs().max())
+            if c.C2 is not None:
+                c2 = c.C2.double()
+                c2_sq = c2_sq + c2.square().sum()
+                c2_max = torch.maximum(c2_max, c2.abs().max())
     v32 = {k: torch.cat(vals[k]) for k in VALUES}
     delta = {k: margins(torch.cat(rads[k])) for k in VALUES}
     need = torch.zeros(n, dtype=torch.bool, device=device)
@@ -233,10 +239,16 @@ def evaluate_screened(
                 stacklevel=2,
             )
             full = evaluate(model, Samples.build(x.to(device), x_ref.to(device), u_ref.to(device), p), lam=lam, confidence=confidence)
-            return {**full, "recomputed": n}
+            return {**full, "recomputed": n, "c2_evaluated": True}
         merged[k] = v32[k].index_put((idx,), exact[k])
     out = _summary(n, lam, merged, c2_sq, c2_max, confidence)
-    return {**out, "recomputed": idx.numel(), "max_eig": merged["max_eig"], "max_rate": merged["max_rate"]}
+    return {
+        **out,
+        "recomputed": idx.numel(),
+        "c2_evaluated": not model.c2_by_construction,
+        "max_eig": merged["max_eig"],
+        "max_rate": merged["max_rate"],
+    }
 
 
 def certify(
@@ -282,6 +294,7 @@ def certify(
         n_env = envelope_samples or samples
         report["settings"].update(envelope_samples=n_env, horizon_s=horizon_s)
         sets.append(("envelope", lambda: sample_envelope(n_env, gen, p, horizon_s=horizon_s)))
+    report["settings"]["c2_evaluated"] = exact or not model.c2_by_construction
     for name, draw in sets:
         x, x_ref, u_ref = draw()
         if exact:
@@ -292,6 +305,7 @@ def certify(
                 model, x, x_ref, u_ref, lam=lam, p=p, confidence=confidence, device=device, progress=progress, desc=name
             )
             res.pop("recomputed")
+            res.pop("c2_evaluated")
         raw[name] = res.pop("max_eig").cpu()
         res.pop("max_rate")
         report[name] = res
