@@ -191,7 +191,26 @@ def _run_scenario(args):
     for e in log:
         if not args.quiet and e.what.startswith("pause"):
             print(f"t = {e.t:.2f} s: {e.what}", file=sys.stderr)
-    return traces, sc.params(), meta, f"scenario {sc.name or args.scenario}"
+    return traces, sc.params(), meta, f"scenario {sc.name or args.scenario}", sc
+
+
+def _scenario_certificate(tr: dict, sc, folder: str | None) -> dict:
+    """The certificate along a scenario's run, each stretch with the checkpoint flown in it."""
+    from sim_core.ccm.checkpoint import load_checkpoint
+    from sim_core.run import certificate_signals
+    from sim_core.scenario import SwapCheckpoint
+
+    params = sc.params()
+    swaps = [(round(e.at / params.dt), e.name) for e in sc.events if isinstance(e, SwapCheckpoint)]
+    bounds = [(0, sc.checkpoint)] + swaps + [(len(tr["t"]), None)]
+    parts = []
+    for (start, name), (end, _) in zip(bounds, bounds[1:]):
+        if end <= start:
+            continue
+        model, _ = load_checkpoint(checkpoint_path(name, models_dir(folder)))
+        piece = {k: tr[k][start:end] for k in ("t", "x", "x_ref")}
+        parts.append(certificate_signals(piece, model, params, trajectory=sc.trajectory, reference=sc.reference))
+    return {k: np.concatenate([c[k] for c in parts]) for k in ("ccm_max_eig", "ccm_energy")}
 
 
 def cmd_simulate(args) -> int:
@@ -202,7 +221,7 @@ def cmd_simulate(args) -> int:
     if args.record and not args.scenario:
         raise UsageError("--record needs --scenario (a recording is a scenario and its commands)")
     if args.scenario:
-        traces, params, meta, title = _run_scenario(args)
+        traces, params, meta, title, sc = _run_scenario(args)
     else:
         params = build_params(args)
         model, _ = _load_model(args)
@@ -215,8 +234,16 @@ def cmd_simulate(args) -> int:
         meta, title = params.model_dump(), f"{args.trajectory}, preset {args.preset}"
     rate = traces.count / (time.perf_counter() - t0)
     tr = traces.to_npz_dict()
+    cert = {}
+    if args.certificate:
+        from sim_core.run import certificate_signals
+
+        if args.scenario:
+            cert = _scenario_certificate(tr, sc, args.models_dir)
+        else:
+            cert = certificate_signals(tr, model, params, trajectory=args.trajectory, reference=args.reference)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(args.out, **tr, alive=traces.alive.numpy(), meta=json.dumps(meta))
+    np.savez_compressed(args.out, **tr, **cert, alive=traces.alive.numpy(), meta=json.dumps(meta))
     if args.csv:
         _write_csv(args.csv, tr, SIGNALS)
     if args.plot:
@@ -370,6 +397,12 @@ def add_parsers(sub) -> None:
         "--network-dtype",
         choices=("float32", "float64"),
         help="precision of the flown networks (default: the preset's, float32; the rest of the loop is float64)",
+    )
+    sp.add_argument(
+        "--certificate",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="add the contraction certificate along the run to the npz: ccm_max_eig (> 0 where the condition fails) and ccm_energy (a fraction of a millisecond of CPU per recorded state; default on)",
     )
     sp.add_argument("--out", required=True, metavar="traces.npz")
     sp.add_argument("--record", metavar="recording.json", help="with --scenario: also write the run's recording (slungsim replay re-runs it)")
