@@ -96,6 +96,6 @@ def certificate_signals(
     t = torch.as_tensor(traces["t"], dtype=torch.float64)
     k = reference_feedforward(trajectory, t, params.physical, reference).numpy()  # (N, 9)
     x = traces["x"]
-    k = np.broadcast_to(k, (*x.shape[:-1], 9))
+    k = np.broadcast_to(k, (*x.shape[:-1], 9)).copy()  # torch refuses read-only views
     eig, energy = trace_certificate(flown_model(model, f_b=c.f_b, a=c.a), x, traces["x_ref"], k, lam=lam, p=params.physical)
     return {"ccm_max_eig": eig, "ccm_energy": energy}
