@@ -46,6 +46,10 @@ from server.schemas import (
     ResetRequest,
     SpeedRequest,
     StateResponse,
+    TwinEnded,
+    TwinRequest,
+    TwinResponse,
+    TwinState,
     UdeRequest,
     UdeResponse,
 )
@@ -86,7 +90,8 @@ _TRACES_RESPONSES: dict[int | str, dict[str, Any]] = {
             "application/json": {"schema": {"type": "object", "additionalProperties": {"type": "array"}}},
             "text/csv": {"schema": {"type": "string"}},
         },
-    }
+    },
+    404: {"model": Error, "description": "run=twin while no twin is flying"},
 }
 
 
@@ -191,16 +196,49 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
             description=f"comma-separated: {', '.join(SIGNALS)}",
         ),
         format: Literal["json", "csv"] = Query("json"),
+        run: Literal["main", "twin"] = Query("main", description="the main run, or the twin flying beside it"),
     ) -> Response:
-        """The ring buffer (10 min at 100 Hz) of the current run, scenario 0."""
+        """The ring buffer (10 min at 100 Hz) of the current run, scenario 0 (the twin's: since its fork)."""
         names = parse_signals(signals)
-        data = runner.traces(since=since, signals=names)
+        try:
+            data = runner.traces(since=since, signals=names, run=run)
+        except LookupError as e:
+            raise HTTPException(404, str(e)) from None
         encode = (lambda: traces_csv(data, names)) if format == "csv" else (lambda: traces_json(data))
         # Pollers ask for a few new rows: encode inline. A long history goes to a worker thread
         # so it does not hold up the event loop's other requests.
         values = sum(v.size for v in data.values())
         body = encode() if values <= _INLINE_VALUES else await run_in_threadpool(encode)
         return Response(body, media_type="text/csv" if format == "csv" else "application/json")
+
+    @app.post(
+        "/twin",
+        response_model=TwinResponse,
+        responses={
+            400: {"model": Error, "description": "a checkpoint name that resolves outside models/, or a body that is not parsable"},
+            404: {"model": Error, "description": "no such checkpoint in models/"},
+            409: {"model": Error, "description": "the run left its domain or failed: reset first"},
+            422: {**_INVALID, "description": "an empty variant, an unknown field, a file that is no checkpoint"},
+        },
+    )
+    def fork_twin(req: TwinRequest) -> TwinResponse:
+        """Fork a twin from the running system at the next step: the exact state, estimator,
+        attitudes, reference and noise stream, flown with the variant's changes. Both then fly
+        in lockstep on the same pushes, winds and noise draws; reset, pause and speed act on
+        both. A second fork replaces the first. A refused variant leaves everything as it was."""
+        v = req.variant
+        model = info = None
+        if v.checkpoint is not None:
+            model, info = loading(ckpt.load_named, models_dir, v.checkpoint, field=("variant", "checkpoint"))
+        twin = command(
+            runner.fork_twin, model=model, info=info, ude_enabled=v.ude_enabled, attitude=v.attitude, loc=("body", "variant")
+        )
+        return TwinResponse(twin=twin)
+
+    @app.delete("/twin", response_model=TwinEnded)
+    def end_twin() -> TwinEnded:
+        """End the twin (the main run flies on); ended is false when none was flying."""
+        return TwinEnded(ended=command(runner.end_twin))
 
     @app.get("/checkpoints", response_model=CheckpointList)
     def list_checkpoints() -> CheckpointList:
@@ -296,6 +334,26 @@ def state_response(p: Published) -> StateResponse:
         forces=forces,
         errors=errors,
         disturbances=active_disturbances(p),
+        twin=twin_state(p),
+    )
+
+
+def twin_state(p: Published) -> TwinState | None:
+    if p.twin is None or p.twin_snapshot is None:
+        return None
+    s = p.twin_snapshot
+    errors = None
+    if "zeta_cmd" in s and _all_finite(s, Forces.model_fields) and _all_finite(s, Errors.model_fields):
+        errors = Errors(**{k: s[k] for k in Errors.model_fields})
+    return TwinState(
+        **dict(p.twin),
+        alive=s["alive"],
+        reason=s["reason"],
+        x=s["x"],
+        payload_pos=s["payload_pos"],
+        drone_pos=s["drone_pos"],
+        attitudes=Attitudes(quaternions=s["quaternions"], body_rates=s["body_rates"]),
+        errors=errors,
     )
 
 
@@ -357,7 +415,7 @@ def traces_csv(data: dict[str, np.ndarray], names: list[str]) -> str:
     return buf.getvalue()
 
 
-def loading(fn, *args, field: str):
+def loading(fn, *args, field: str | tuple[str, ...]):
     """Run a checkpoint loader, turning its refusals into 4xx: a file that is no checkpoint is
     well-formed content that cannot be processed, 422 at the body's field like any invalid body."""
     try:
@@ -367,7 +425,8 @@ def loading(fn, *args, field: str):
     except ckpt.CheckpointNotFound as e:
         raise HTTPException(404, str(e)) from None
     except CheckpointError as e:
-        raise RequestValidationError([{"type": "value_error", "loc": ("body", field), "msg": str(e)}]) from None
+        loc = ("body", *field) if isinstance(field, tuple) else ("body", field)
+        raise RequestValidationError([{"type": "value_error", "loc": loc, "msg": str(e)}]) from None
 
 
 def parse_name(body: bytes) -> str:

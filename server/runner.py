@@ -24,6 +24,7 @@ from sim_core.closed_loop import ClosedLoop
 from sim_core.disturbance import Disturbance
 from sim_core.params import DisturbanceParams
 from sim_core.traces import Traces
+from sim_core.twin import Lockstep, fork, prepare
 
 T = TypeVar("T")
 
@@ -32,6 +33,7 @@ SPEED_RANGE = (0.1, 10.0)
 RTF_WINDOW_S = 2.0
 COMMAND_TIMEOUT_S = 5.0
 RunState = Literal["running", "paused", "out-of-domain", "failed", "stopped"]
+Run = Literal["main", "twin"]
 
 class LoopNotRunning(RuntimeError):
     """The sim thread is not there to apply a command."""
@@ -50,6 +52,18 @@ class CheckpointInfo(BaseModel):
     sha256: str
     format: str
     source: Literal["models/", "upload"]
+
+
+class TwinInfo(BaseModel):
+    """The twin flying beside the main run: what it changes and where it stands."""
+
+    model_config = ConfigDict(frozen=True)
+
+    variant: dict[str, bool | str] = Field(description="what the fork asked to change: ude_enabled, checkpoint, attitude")
+    forked_at_t: float = Field(description="sim time of the fork (0 after a reset: both start over together)")
+    checkpoint: CheckpointInfo
+    ude_enabled: bool
+    attitude: bool = Field(description="attitude loop on")
 
 
 class RunStatus(BaseModel):
@@ -87,6 +101,9 @@ class Published:
     disturbances: tuple[tuple[int, Disturbance], ...]  # the ones added while it flies
     base_disturbance: DisturbanceParams  # the preset's constant and noise
     run_id: int  # bumps on reset, so readers know the traces restarted
+    twin: TwinInfo | None = None
+    twin_snapshot: dict[str, Any] | None = None
+    twin_id: int = 0  # bumps on every fork, end and reset of a twin
 
 
 @dataclass
@@ -152,6 +169,10 @@ class Runner:
         self._base_warnings = tuple(warnings)
         self._version = 0
         self._run_id = 0
+        self._twin: Lockstep | None = None
+        self._twin_info: TwinInfo | None = None
+        self._twin_traces: Traces | None = None
+        self._twin_id = 0
         self.latest = self._publish()
 
     # ----- lifecycle -----
@@ -184,10 +205,14 @@ class Runner:
     def trace_capacity(self) -> int:
         return self._trace_capacity
 
-    def traces(self, *, since: float | None, signals: list[str]) -> dict[str, np.ndarray]:
-        """Rows with t > since of the named signals, scenario 0: t (N,), each (N, *shape)."""
+    def traces(self, *, since: float | None, signals: list[str], run: Run = "main") -> dict[str, np.ndarray]:
+        """Rows with t > since of the named signals, scenario 0: t (N,), each (N, *shape).
+        run="twin": the twin's since its fork; LookupError when none flies."""
         with self._trace_lock:
-            a = self._traces.arrays(since=since, signals=signals)
+            store = self._traces if run == "main" else self._twin_traces
+            if store is None:
+                raise LookupError("no twin is flying: POST /twin forks one")
+            a = store.arrays(since=since, signals=signals)
         return {k: v if k == "t" else v[:, 0] for k, v in a.items()}
 
     # ----- commands: each runs in the sim thread between two steps -----
@@ -215,10 +240,7 @@ class Runner:
 
     def resume(self) -> None:
         def do() -> None:
-            if not bool(self._loop.state.alive[0]):
-                raise Conflict(f"the run left its domain ({self._loop.state.reason[0]}); reset to recover")
-            if self._failure:
-                raise Conflict(f"the run failed ({self._failure}); reset to recover")
+            self._check_can_fly()
             self._paused = False
             self._clock.rebase(time.perf_counter())
 
@@ -239,12 +261,18 @@ class Runner:
         """Start over at t = 0, unpaused, with the added disturbances cleared and fresh traces."""
         x = None if x0 is None else torch.tensor(x0, dtype=torch.float64)
         traces = Traces(self._trace_capacity, self._loop.batch)  # allocated outside the sim thread
+        twin_traces = Traces(self._trace_capacity, self._loop.batch) if self._twin is not None else None
 
         def do() -> None:
             self._loop.reset(trajectory=trajectory, seed=seed, x0=x)  # ValueError: nothing changed
             self._loop.disturbances.clear()
             with self._trace_lock:
                 self._traces = traces
+                if self._twin is not None:  # the twin starts over with the main run, variant kept
+                    self._twin.resync()
+                    self._twin_traces = twin_traces or Traces(self._trace_capacity, self._loop.batch)
+                    self._twin_info = self._twin_info.model_copy(update={"forked_at_t": 0.0})
+                    self._twin_id += 1
             self._paused, self._failure = False, None
             self._run_id += 1
             self._clock.rebase(time.perf_counter())
@@ -267,6 +295,67 @@ class Runner:
             self._checkpoint = info
 
         self.call(do)
+
+    def fork_twin(
+        self,
+        *,
+        model: CCMModel | None = None,
+        info: CheckpointInfo | None = None,
+        ude_enabled: bool | None = None,
+        attitude: bool | None = None,
+    ) -> TwinInfo:
+        """Fork a twin from the run as it is at the next step boundary, replacing any twin.
+        model/info: another controller; ude_enabled, attitude: switched. ValueError for an
+        empty variant, Conflict for a run that cannot fly on."""
+        if model is None and ude_enabled is None and attitude is None:
+            raise ValueError("an empty variant: give at least one of ude_enabled, checkpoint, attitude")
+        variant: dict[str, bool | str] = {}
+        if ude_enabled is not None:
+            variant["ude_enabled"] = ude_enabled
+        if info is not None:
+            variant["checkpoint"] = info.name
+        if attitude is not None:
+            variant["attitude"] = attitude
+        # built here, in the caller's thread: a compiled attitude variant builds its own step
+        prepared = prepare(self._loop, model=model, attitude=attitude)
+        traces = Traces(self._trace_capacity, self._loop.batch)
+
+        def do() -> TwinInfo:
+            self._check_can_fly()
+            twin = fork(self._loop, model=model, ude_enabled=ude_enabled, attitude=attitude, prepared=prepared)
+            self._twin = Lockstep(self._loop, twin)
+            with self._trace_lock:
+                self._twin_traces = traces
+            self._twin_info = TwinInfo(
+                variant=variant,
+                forked_at_t=self._loop.state.t,
+                checkpoint=info or self._checkpoint,
+                ude_enabled=twin.ude_enabled,
+                attitude=twin.params.attitude.enabled,
+            )
+            self._twin_id += 1
+            return self._twin_info
+
+        return self.call(do)
+
+    def end_twin(self) -> bool:
+        """End the twin; False when none was flying."""
+
+        def do() -> bool:
+            had = self._twin is not None
+            self._twin, self._twin_info = None, None
+            with self._trace_lock:
+                self._twin_traces = None
+            self._twin_id += had
+            return had
+
+        return self.call(do)
+
+    def _check_can_fly(self) -> None:
+        if not bool(self._loop.state.alive[0]):
+            raise Conflict(f"the run left its domain ({self._loop.state.reason[0]}); reset to recover")
+        if self._failure:
+            raise Conflict(f"the run failed ({self._failure}); reset to recover")
 
     # ----- the sim thread -----
 
@@ -294,8 +383,12 @@ class Runner:
 
     def _step(self, due: float) -> None:
         t0 = time.perf_counter()
+        twin_rec = None
         try:
-            rec = self._loop.step()
+            if self._twin is not None:
+                rec, twin_rec = self._twin.step()
+            else:
+                rec = self._loop.step()
         except Exception as e:  # a numerical failure of one run must not take the service down
             self._failure = f"step at t = {self._loop.state.t:.2f} s raised {type(e).__name__}: {str(e)[:300]}"
             self._paused = True
@@ -303,6 +396,8 @@ class Runner:
             return
         with self._trace_lock:
             self._traces.append(rec)
+            if twin_rec is not None:
+                self._twin_traces.append(twin_rec)
         t1 = time.perf_counter()
         c = self._clock
         c.n += 1
@@ -381,6 +476,9 @@ class Runner:
             disturbances=tuple(loop.disturbances.items.items()),
             base_disturbance=loop.disturbances.base,
             run_id=self._run_id,
+            twin=self._twin_info,
+            twin_snapshot=None if self._twin is None else self._twin.twin.snapshot(0),
+            twin_id=self._twin_id,
         )
 
 
@@ -391,4 +489,4 @@ def _check_speed(speed: float) -> float:
     return float(speed)
 
 
-__all__ = ["CheckpointInfo", "Conflict", "LoopNotRunning", "Published", "RunStatus", "Runner"]
+__all__ = ["CheckpointInfo", "Conflict", "LoopNotRunning", "Published", "Run", "RunStatus", "Runner", "TwinInfo"]

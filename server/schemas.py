@@ -5,7 +5,8 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_validator, model_validator
+from pydantic.json_schema import SkipJsonSchema
 
 from sim_core.disturbance import TARGETS, ForceDisturbance, NoiseDisturbance, WindDisturbance
 from sim_core.params import NoiseParams
@@ -13,12 +14,13 @@ from sim_core.reference import TRAJECTORIES
 from sim_core.state import N_STATE
 
 from server.checkpoints import check_name
-from server.runner import SPEED_RANGE, CheckpointInfo, RunState, RunStatus
+from server.runner import SPEED_RANGE, CheckpointInfo, RunState, RunStatus, TwinInfo
 
 FORCE_MAX_N = 50.0  # per component; enough to push the run out of its domain on purpose
 WIND_MAX_MS = 30.0
 X0_MAX = 100.0  # per state component; the domain check refuses anything unphysical
 SEED_MAX = 2**31 - 1
+CHECKPOINT_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 
 _F = Annotated[float, Field(ge=-FORCE_MAX_N, le=FORCE_MAX_N)]
 _W = Annotated[float, Field(ge=-WIND_MAX_MS, le=WIND_MAX_MS)]
@@ -135,7 +137,7 @@ class CheckpointLoadRequest(_Request):
     # 125: room for the '.pt' added to a bare name within check_name's 128
     name: str = Field(
         max_length=125,
-        pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
+        pattern=CHECKPOINT_NAME_PATTERN,
         description="file name in models/, e.g. acc2026_authors.pt ('.pt' may be left out)",
     )
 
@@ -150,6 +152,45 @@ class CheckpointLoadRequest(_Request):
     @classmethod
     def _with_suffix(cls, v: str) -> str:
         return check_name(v)
+
+
+class TwinVariant(_Request):
+    """What the twin changes; at least one field. A field equal to the main run's flies the same."""
+
+    # minProperties: "at least one" is in the schema, not only in the validator
+    model_config = ConfigDict(json_schema_extra={"minProperties": 1})
+
+    # absent, not null: a null would say nothing about the twin
+    ude_enabled: bool | SkipJsonSchema[None] = Field(None, description="the twin's UDE on/off")
+    checkpoint: Annotated[str, Field(max_length=125, pattern=CHECKPOINT_NAME_PATTERN)] | SkipJsonSchema[None] = Field(
+        None,
+        description="the twin's controller: a file name in models/ ('.pt' may be left out)",
+    )
+    attitude: bool | SkipJsonSchema[None] = Field(None, description="the twin's attitude loop on/off")
+
+    @field_validator("ude_enabled", "checkpoint", "attitude", mode="before")
+    @classmethod
+    def _given(cls, v: Any, info) -> Any:
+        if v is None:
+            raise ValueError(f"{info.field_name} is null: leave it out to keep the main run's")
+        if info.field_name == "checkpoint" and isinstance(v, str):
+            check_name(v)
+        return v
+
+    @field_validator("checkpoint")
+    @classmethod
+    def _with_suffix(cls, v: str | None) -> str | None:
+        return None if v is None else check_name(v)
+
+    @model_validator(mode="after")
+    def _not_empty(self) -> "TwinVariant":
+        if self.ude_enabled is None and self.checkpoint is None and self.attitude is None:
+            raise ValueError("an empty variant: give at least one of ude_enabled, checkpoint, attitude")
+        return self
+
+
+class TwinRequest(_Request):
+    variant: TwinVariant
 
 
 # ----- responses -----
@@ -188,6 +229,28 @@ class Errors(_Response):
     ude_perp_err: list[float]
 
 
+class TwinState(TwinInfo):
+    """The twin, as /state shows it beside the main run (same sim time)."""
+
+    model_config = ConfigDict(frozen=True, ser_json_inf_nan="null")
+
+    alive: bool
+    reason: str | None = Field(description="why the twin left its domain, if it did (the main run flies on)")
+    x: list[float]
+    payload_pos: list[float]
+    drone_pos: list[list[float]] | None = Field(description="None once the twin left its domain")
+    attitudes: Attitudes
+    errors: Errors | None = Field(description="None before the twin's first step and when its forces were not finite")
+
+
+class TwinResponse(_Response):
+    twin: TwinInfo
+
+
+class TwinEnded(_Response):
+    ended: bool = Field(description="False when no twin was flying")
+
+
 class StateResponse(RunStatus):
     x: list[float]
     x_ref: list[float]
@@ -201,6 +264,7 @@ class StateResponse(RunStatus):
     )
     errors: Errors | None = Field(description="None under the same conditions as forces")
     disturbances: list[ActiveDisturbance]
+    twin: TwinState | None = Field(None, description="the twin flying beside the run (POST /twin), if any")
 
 
 class DisturbanceAdded(_Response):

@@ -1,6 +1,7 @@
 """A twin: a second ``ClosedLoop`` forked from a running one, flown beside it in lockstep.
 
-``fork`` builds the twin (another controller, the UDE or the attitude loop switched) and copies
+``fork`` builds the twin (another controller, the UDE or the attitude loop switched; ``prepare``
+builds it ahead, outside the stepping thread) and copies
 the running loop's exact state into it: payload and cables, drone attitudes and rates, the
 desired-rotation history, the estimator, the reference stream and the noise generator.
 ``Lockstep.step`` advances both by one dt. The twin shares the main loop's disturbance items
@@ -44,16 +45,10 @@ class SharedDisturbances(DisturbanceSet):
         pass  # the main loop prunes the shared items at the same sim time
 
 
-def fork(
-    main: ClosedLoop,
-    *,
-    model: CCMModel | None = None,
-    ude_enabled: bool | None = None,
-    attitude: bool | None = None,
-) -> ClosedLoop:
-    """A loop flying main's setup but for what is given: model (another controller's weights),
-    ude_enabled, attitude (the attitude loop on/off). Its state is main's, copied by
-    ``copy_state``; call this between two of main's steps.
+def prepare(main: ClosedLoop, *, model: CCMModel | None = None, attitude: bool | None = None) -> ClosedLoop:
+    """The twin's loop for main's setup but for model (another controller's weights) and
+    attitude (the attitude loop on/off), without touching main's state, so it may be built
+    outside the thread that steps main. ``fork`` then gives it main's state.
 
     The twin shares main's step (compiled or eager) when the parameters are the same, so a
     compiled main loop forks without a build. Another attitude setting needs its own step: a
@@ -75,7 +70,24 @@ def fork(
     if params is main.params:
         twin.stepper, twin._core, twin.compiled = main.stepper, main._core, main.compiled
     elif own_step:
-        twin.step()  # the build happens now, not in a real-time period; copy_state overwrites the state
+        twin.step()  # the build happens now, not in a real-time period; fork overwrites the state
+    return twin
+
+
+def fork(
+    main: ClosedLoop,
+    *,
+    model: CCMModel | None = None,
+    ude_enabled: bool | None = None,
+    attitude: bool | None = None,
+    prepared: ClosedLoop | None = None,
+) -> ClosedLoop:
+    """A twin of main, now: main's exact state, flown with model, ude_enabled and attitude
+    where given (main's otherwise). Call it between two of main's steps; ``prepared``: the
+    loop ``prepare`` built for the same model and attitude."""
+    twin = prepared if prepared is not None else prepare(main, model=model, attitude=attitude)
+    if model is None:
+        twin.set_model(main.model)  # main's controller as it flies at the fork
     copy_state(main, twin)
     twin.set_ude(main.ude_enabled if ude_enabled is None else ude_enabled)
     return twin
@@ -132,4 +144,4 @@ def divergence(a: ClosedLoop, b: ClosedLoop) -> float:
     return max(float((u - v).abs().max()) for u, v in pairs)
 
 
-__all__ = ["Lockstep", "SharedDisturbances", "copy_state", "divergence", "fork"]
+__all__ = ["Lockstep", "SharedDisturbances", "copy_state", "divergence", "fork", "prepare"]
