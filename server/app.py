@@ -23,7 +23,7 @@ from sim_core.params import preset as make_preset
 
 from server import checkpoints as ckpt
 from server.api import create_app
-from server.runner import Runner
+from server.runner import TRACE_CAPACITY, Runner
 from server.scene import Scene
 
 START_TIMEOUT_S = 15.0
@@ -80,6 +80,7 @@ class Service:
         models_dir: Path | None = None,
         speed: float = 1.0,
         compile: bool = False,
+        trace_seconds: float = TRACE_CAPACITY / 100,
     ) -> None:
         models_dir = assets.models_dir() if models_dir is None else models_dir
         self.host, self.models_dir = host, models_dir
@@ -92,7 +93,10 @@ class Service:
         model, info = ckpt.load_named(models_dir, checkpoint)
         loop = _compiled_loop(params, model, trajectory, warnings) if compile else None
         loop = loop or ClosedLoop(params, model, trajectory=trajectory)
-        self.runner = Runner(loop, checkpoint=info, speed=speed, warnings=tuple(warnings))
+        if not 1 <= trace_seconds <= 3600:
+            raise ValueError(f"trace_seconds {trace_seconds} outside [1, 3600]")
+        capacity = int(round(trace_seconds / params.dt))
+        self.runner = Runner(loop, checkpoint=info, speed=speed, trace_capacity=capacity, warnings=tuple(warnings))
         self._api_port, self._viser_port = api_port, viser_port
         self.viser: viser.ViserServer | None = None
         self.scene: Scene | None = None

@@ -45,6 +45,12 @@ def add_parsers(subparsers) -> None:
             " warning where it cannot build"
         ),
     )
+    p.add_argument(
+        "--trace-seconds",
+        type=float,
+        default=600.0,
+        help="sim seconds the trace ring keeps (1-3600, default 600: 10 min at 100 Hz); a twin keeps as many",
+    )
     p.set_defaults(func=_serve)
 
 
@@ -62,4 +68,5 @@ def _serve(args: argparse.Namespace) -> int:
         trajectory=args.trajectory,
         preset=args.preset,
         compile=args.compile,
+        trace_seconds=args.trace_seconds,
     )

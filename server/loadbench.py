@@ -1,6 +1,12 @@
 """Load benchmark: N concurrent clients poll /state and /traces and toggle the UDE for a while.
 
     python -m server.loadbench --clients 50 --duration 60
+    python -m server.loadbench --mix mixed --clients 40 --duration 180 --twin checkpoint
+
+--mix mixed gives the clients roles: most poll; some push (forces and winds with durations,
+then clears), swap the checkpoint by name, toggle the UDE, or download the whole trace ring
+(JSON or CSV) every 5-15 s. --twin forks a twin before the load starts (another checkpoint,
+or the UDE off) so that the loop steps two systems.
 
 Starts its own ``serve`` process on free ports (or targets --url) and runs the clients at a
 lower priority than the server (--nice), then prints the loop's real-time factor and missed
@@ -24,6 +30,10 @@ import httpx
 import numpy as np
 
 from server.testing import spawn_serve
+
+POLL_KINDS = ("state", "traces")
+# out of every 20 clients of the mixed run
+MIX_ROLES = ("push",) * 2 + ("swap", "toggle") + ("download",) * 2 + ("poll",) * 14
 
 
 async def _client(url: str, *, end: float, interval: float, toggle_every: float, lat: dict[str, list], errors: list):
@@ -61,27 +71,151 @@ async def _client(url: str, *, end: float, interval: float, toggle_every: float,
             await asyncio.sleep(interval * random.uniform(0.5, 1.5))
 
 
-async def _bench(url: str, *, clients: int, duration: float, interval: float, toggle_every: float) -> dict:
+async def _mixed_client(
+    url: str, role: str, *, end: float, interval: float, toggle_every: float, names: list[str], lat: dict, errors: list
+):
+    """One client of the mixed run; polls like ``_client`` between its role's actions."""
+    rng = random.Random()
+    async with httpx.AsyncClient(base_url=url, timeout=10.0) as c:
+
+        async def timed(kind: str, method: str, path: str, **kw) -> httpx.Response | None:
+            t0 = time.perf_counter()
+            try:
+                r = await c.request(method, path, **kw)
+                await r.aread()
+            except httpx.HTTPError as e:
+                errors.append(f"{kind}: {type(e).__name__}")
+                return None
+            lat.setdefault(kind, []).append(time.perf_counter() - t0)
+            if r.status_code != 200:
+                errors.append(f"{kind}: HTTP {r.status_code}")
+                return None
+            return r
+
+        every = {"push": 3.0, "swap": 15.0, "toggle": toggle_every, "download": 10.0}.get(role, 0.0)
+        next_act = time.monotonic() + rng.uniform(0, every or 1.0)
+        since, pushes = None, 0
+        await asyncio.sleep(rng.uniform(0, interval))
+        while time.monotonic() < end:
+            r = await timed("state", "GET", "/state")
+            if since is None and r is not None:
+                since = r.json()["t"] - 1.0
+            params = {"signals": "payload_error,ude_T_err"} | ({} if since is None else {"since": since})
+            r = await timed("traces", "GET", "/traces", params=params)
+            if r is not None and (t := r.json()["t"]):
+                since = t[-1]
+            if role != "poll" and time.monotonic() >= next_act:
+                if role == "push":
+                    pushes += 1
+                    if pushes % 7 == 0:
+                        await timed("clear", "DELETE", "/disturbance")
+                    elif pushes % 2:
+                        force = [round(rng.uniform(-1.0, 1.0), 2) for _ in range(3)]
+                        target = rng.choice(["payload", "drone1", "drone2", "drone3"])
+                        body = {"force": force, "target": target, "duration_s": rng.uniform(0.3, 2.0), "ramp_s": 0.1}
+                        await timed("push", "POST", "/disturbance", json=body)
+                    else:
+                        wind = [round(rng.uniform(-6.0, 6.0), 1), round(rng.uniform(-6.0, 6.0), 1), 0.0]
+                        body = {"wind_velocity": wind, "duration_s": rng.uniform(2.0, 6.0), "ramp_s": 0.5}
+                        await timed("wind", "POST", "/disturbance", json=body)
+                elif role == "swap":
+                    await timed("swap", "POST", "/checkpoints/load", json={"name": rng.choice(names)})
+                elif role == "toggle":
+                    await timed("toggle", "POST", "/ude/toggle", json={"enabled": False})
+                    await timed("toggle", "POST", "/ude/toggle", json={"enabled": True})
+                elif role == "download":
+                    fmt = rng.choice(["json", "csv"])
+                    await timed(f"download_{fmt}", "GET", "/traces", params={"format": fmt})
+                next_act += every if role != "download" else rng.uniform(5.0, 15.0)
+            await asyncio.sleep(interval * rng.uniform(0.5, 1.5))
+
+
+def _rss_mb(pid: int) -> float | None:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
+
+
+async def _sample_rss(pid: int, out: list, end: float) -> None:
+    t0 = time.monotonic()
+    while time.monotonic() < end:
+        if (m := _rss_mb(pid)) is not None:
+            out.append((time.monotonic() - t0, m))
+        await asyncio.sleep(1.0)
+
+
+async def _bench(
+    url: str,
+    *,
+    clients: int,
+    duration: float,
+    interval: float,
+    toggle_every: float,
+    mix: str = "polls",
+    twin: str | None = None,
+    pid: int | None = None,
+    trace_seconds: float | None = None,
+) -> dict:
     lat: dict[str, list] = {"state": [], "traces": [], "toggle": []}
     errors: list[str] = []
-    async with httpx.AsyncClient(base_url=url, timeout=10.0) as c:
+    rss: list[tuple[float, float]] = []
+    async with httpx.AsyncClient(base_url=url, timeout=30.0) as c:
+        names = [e["name"] for e in (await c.get("/checkpoints")).json()["checkpoints"]]
+        active = (await c.get("/checkpoints")).json()["active"]["name"]
+        await c.delete("/twin")
         await c.post("/reset", json={})
+        if twin is not None:
+            other = next((n for n in names if n != active), active)
+            variant = {"checkpoint": other} if twin == "checkpoint" else {"ude_enabled": False}
+            (await c.post("/twin", json={"variant": variant})).raise_for_status()
         await asyncio.sleep(2.0)  # past the start-up transient
         s0, w0 = (await c.get("/state")).json(), time.perf_counter()
         end = time.monotonic() + duration
-        await asyncio.gather(
-            *(
+        if mix == "mixed":
+            roles = [MIX_ROLES[i % len(MIX_ROLES)] for i in range(clients)]
+            runs = [
+                _mixed_client(url, r, end=end, interval=interval, toggle_every=toggle_every, names=names, lat=lat, errors=errors)
+                for r in roles
+            ]
+        else:
+            runs = [
                 _client(url, end=end, interval=interval, toggle_every=toggle_every, lat=lat, errors=errors)
                 for _ in range(clients)
-            )
-        )
+            ]
+        if pid is not None:
+            runs.append(_sample_rss(pid, rss, end))
+        await asyncio.gather(*runs)
         s1, w1 = (await c.get("/state")).json(), time.perf_counter()
+        twin_state = s1.get("twin")
     steps = s1["steps"] - s0["steps"]
     every = np.asarray([x for v in lat.values() for x in v]) * 1e3
+    polls = np.asarray([x for k in POLL_KINDS for x in lat.get(k, [])]) * 1e3
+    downloads = np.asarray([x for k, v in lat.items() if k.startswith("download") for x in v]) * 1e3
     def pct(a: np.ndarray, q: float) -> float | None:  # None, not NaN: the summary is JSON
         return round(float(np.percentile(a, q)), 2) if len(a) else None
 
+    memory = None
+    if rss:
+        # the ring (and a twin's) is allocated whole; "full" is also when every row has been written
+        full_at = (trace_seconds or 0.0) + 2.0
+        after = [m for t, m in rss if t >= full_at] or [rss[-1][1]]
+        memory = {
+            "rss_start_mb": round(rss[0][1], 1),
+            "rss_when_ring_full_mb": round(after[0], 1),
+            "rss_max_after_full_mb": round(max(after), 1),
+            "rss_end_mb": round(rss[-1][1], 1),
+            "ring_full_after_s": full_at,
+        }
     return {
+        "mix": mix,
+        "twin": twin,
+        "twin_alive": None if twin_state is None else twin_state["alive"],
+        "memory": memory,
         "clients": clients,
         "duration_s": round(w1 - w0, 2),
         "requests": int(len(every)),
@@ -99,6 +233,10 @@ async def _bench(url: str, *, clients: int, duration: float, interval: float, to
             "p50": pct(every, 50),
             "p99": pct(every, 99),
             "max": pct(every, 100),
+            "poll_p99": pct(polls, 99),
+            "download_p99": pct(downloads, 99),
+            "download_max": pct(downloads, 100),
+            "downloads": int(len(downloads)),
             **{f"{k}_p99": pct(np.asarray(v) * 1e3, 99) for k, v in lat.items()},
         },
     }
@@ -113,6 +251,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--url", default=None, help="API of a running service (default: start one)")
     ap.add_argument("--checkpoint", default=None, help="checkpoint the started service flies (default: serve's)")
     ap.add_argument("--no-compile", action="store_true", help="start the service with the eager step")
+    ap.add_argument("--mix", choices=("polls", "mixed"), default="polls", help="polls: every client polls and toggles; mixed: roles (see above)")
+    ap.add_argument("--twin", choices=("checkpoint", "ude"), default=None, help="fork a twin first: another checkpoint, or the UDE off")
+    ap.add_argument(
+        "--trace-seconds", type=float, default=None, help="the started service's trace ring (serve --trace-seconds), to see it fill"
+    )
     ap.add_argument(
         "--nice", type=int, default=10, help="niceness of the load generator itself (the served process keeps its own)"
     )
@@ -123,6 +266,7 @@ def main(argv: list[str] | None = None) -> int:
     url = args.url
     if url is None:
         serve_args = (["--checkpoint", args.checkpoint] if args.checkpoint else []) + (["--no-compile"] if args.no_compile else [])
+        serve_args += ["--trace-seconds", str(args.trace_seconds)] if args.trace_seconds else []
         proc, _, url, _ = spawn_serve(*serve_args, timeout=240)  # the compiled step builds first
         # keep draining its output so a chatty server never blocks on a full pipe
         threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
@@ -132,7 +276,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         res = asyncio.run(
             _bench(
-                url, clients=args.clients, duration=args.duration, interval=args.interval, toggle_every=args.toggle_every
+                url,
+                clients=args.clients,
+                duration=args.duration,
+                interval=args.interval,
+                toggle_every=args.toggle_every,
+                mix=args.mix,
+                twin=args.twin,
+                pid=None if proc is None else proc.pid,
+                trace_seconds=args.trace_seconds,
             )
         )
     finally:
@@ -150,9 +302,19 @@ def main(argv: list[str] | None = None) -> int:
         f"real-time factor {res['rtf']}, missed deadlines {res['missed_deadlines']} of {res['steps']} steps"
         f" ({100 * res['missed_fraction']:.2f} %), lag resets {res['lag_resets']}"
     )
-    print(f"latency p50 {lat['p50']} ms, p99 {lat['p99']} ms, max {lat['max']} ms")
-    ok = res["missed_fraction"] <= 0.01 and (lat["p99"] or 0) < 50 and res["errors"] == 0
-    print(f"targets (missed <= 1 %, p99 < 50 ms, no errors): {'met' if ok else 'NOT met'}")
+    print(f"latency p50 {lat['p50']} ms, p99 {lat['p99']} ms, max {lat['max']} ms; polls p99 {lat['poll_p99']} ms")
+    if res["memory"]:
+        m = res["memory"]
+        print(f"RSS {m['rss_start_mb']} MB at the start, {m['rss_when_ring_full_mb']} MB once the ring was full, {m['rss_end_mb']} MB at the end")
+    if args.mix == "mixed":
+        print(f"{lat['downloads']} full downloads: p99 {lat['download_p99']} ms, max {lat['download_max']} ms")
+        ok = (
+            res["missed_fraction"] <= 0.005 and (lat["poll_p99"] or 0) < 30 and (lat["download_p99"] or 0) < 250 and res["errors"] == 0
+        )
+        print(f"targets (missed <= 0.5 %, poll p99 < 30 ms, download p99 < 250 ms, no errors): {'met' if ok else 'NOT met'}")
+    else:
+        ok = res["missed_fraction"] <= 0.01 and (lat["p99"] or 0) < 50 and res["errors"] == 0
+        print(f"targets (missed <= 1 %, p99 < 50 ms, no errors): {'met' if ok else 'NOT met'}")
     print(json.dumps(res))
     return 0
 

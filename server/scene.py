@@ -32,6 +32,9 @@ GUI_EVERY_S = 0.25  # status line, charts and control sync
 GUST_MS = 8.0
 GUST_S = (2.0, 0.5)  # duration, ramp
 DRONE_COLORS = ((230, 80, 60), (60, 170, 90), (70, 110, 230))
+TWIN_COLOR = (40, 190, 220)  # cyan: payload, trail, rotors and cables of the twin
+TWIN_HEX = "#1ab"
+TWIN_OPACITY = 0.4
 _UNSET = object()
 
 
@@ -78,6 +81,11 @@ class Scene:
         self._trail_run = -1
         self._trail_t = -math.inf
         self._trajectory = ""
+        self._twin_trail: list[np.ndarray] = []
+        self._twin_trail_key: tuple[int, int] = (-1, -1)
+        self._twin_trail_t = -math.inf
+        self._twin_shown = False
+        self._charts_twin: bool | None = None
         self._wind_id: int | None = None
         self._synced: dict[str, object] = {}  # sim state last shown in the GUI
         self._build_scene()
@@ -134,6 +142,23 @@ class Scene:
         self.dist_arrows = sc.add_arrows("/forces/disturbance", np.zeros((4, 2, 3)), (220, 30, 30), **arrow)
         self.ude_arrows = sc.add_arrows("/forces/ude_estimate", np.zeros((4, 2, 3)), (30, 90, 230), **arrow)
         self.domain_label = sc.add_label("/status_label", "", position=(0.0, 0.0, 1.4), visible=False)
+        self._build_twin(parts)
+
+    def _build_twin(self, parts) -> None:
+        """The twin: the same bodies, translucent and cyan, under one node shown only while it flies."""
+        sc = self.server.scene
+        self.twin_root = sc.add_frame("/twin", show_axes=False, visible=False)
+        self.twin_payload = sc.add_icosphere("/twin/payload", radius=0.07, color=TWIN_COLOR, opacity=0.55)
+        self.twin_cables = sc.add_line_segments("/twin/cables", np.zeros((3, 2, 3)), (120, 200, 220), thickness=0.008)
+        self.twin_trail = sc.add_line_segments("/twin/payload_trail", np.zeros((1, 2, 3)), TWIN_COLOR, thickness=0.01)
+        self.twin_drones = []
+        for j in range(3):
+            frame = sc.add_frame(f"/twin/drones/d{j + 1}", show_axes=False)
+            v, f = parts["frame"]
+            sc.add_mesh_simple(f"/twin/drones/d{j + 1}/frame", v, f, color=(90, 130, 140), opacity=TWIN_OPACITY, side="double")
+            v, f = parts["rotors"]
+            sc.add_mesh_simple(f"/twin/drones/d{j + 1}/rotors", v, f, color=TWIN_COLOR, opacity=TWIN_OPACITY, side="double")
+            self.twin_drones.append(frame)
 
     def _draw(self, p: Published) -> None:
         s = p.snapshot
@@ -158,8 +183,34 @@ class Scene:
             if self.domain_label.visible == s["alive"]:  # only on change: it rarely does
                 self.domain_label.text = f"left the domain: {s['reason']}" if not s["alive"] else ""
                 self.domain_label.visible = not s["alive"]
+            self._draw_twin(p)
         self._drawn_version = p.version
         self.frames += 1
+
+    def _draw_twin(self, p: Published) -> None:
+        s = p.twin_snapshot
+        if (s is not None) != self._twin_shown:
+            self._twin_shown = s is not None
+            self.twin_root.visible = self._twin_shown
+        if s is None:
+            return
+        payload = np.asarray(s["payload_pos"])
+        self.twin_payload.position = payload
+        if s["drone_pos"] is not None:
+            drones = np.asarray(s["drone_pos"])
+            for frame, pos, q in zip(self.twin_drones, drones, s["quaternions"]):
+                frame.position, frame.wxyz = pos, np.asarray(q)
+            self.twin_cables.points = np.stack([np.repeat(payload[None], 3, 0), drones], 1)
+        key = (p.run_id, p.twin_id)
+        if key != self._twin_trail_key:
+            self._twin_trail, self._twin_trail_key, self._twin_trail_t = [], key, -math.inf
+        if p.status.t - self._twin_trail_t >= TRAIL_EVERY_S:
+            self._twin_trail.append(payload)
+            self._twin_trail_t = p.status.t
+            del self._twin_trail[:-TRAIL_POINTS]
+            if len(self._twin_trail) > 1:
+                pts = np.asarray(self._twin_trail)
+                self.twin_trail.points = np.stack([pts[:-1], pts[1:]], 1)
 
     def _draw_forces(self, s: dict, payload: np.ndarray, drones: np.ndarray) -> None:
         bodies = np.concatenate([payload[None], drones], 0)  # (4, 3)
@@ -205,10 +256,31 @@ class Scene:
             self.wind_speed = gui.add_slider("Wind [m/s]", min=0.0, max=15.0, step=0.5, initial_value=0.0)
             self.gust_btn = gui.add_button("Gust", hint=f"{GUST_MS:g} m/s for {GUST_S[0]:g} s in the wind direction")
             self.clear_btn = gui.add_button("Clear disturbances")
-        with gui.add_folder("Charts"):
-            self.err_chart = _chart(gui, "payload position error [m]", "[m]", [("e_x", "#d33"), ("e_y", "#393"), ("e_z", "#36c"), ("|e|", "#222")])
-            self.ude_chart = _chart(gui, "UDE estimation error [N]", "[N]", [("T", "#222"), ("perp 1", "#d33"), ("perp 2", "#393"), ("perp 3", "#36c")])
+        with gui.add_folder("A/B twin"):
+            self.legend_md = gui.add_markdown(legend_markdown(None))
+            self.fork_ude_btn = gui.add_button("fork twin: UDE off", hint="a twin of the run as it is now, flying without the UDE")
+            self.twin_checkpoint = gui.add_dropdown(
+                "Twin checkpoint", names, initial_value=next((n for n in names if n != active), names[0])
+            )
+            self.fork_ckpt_btn = gui.add_button("fork twin: other checkpoint", hint="a twin flying the checkpoint above")
+            self.end_twin_btn = gui.add_button("end twin")
+        self.charts_folder = gui.add_folder("Charts")
+        self.err_chart = self.ude_chart = None
+        self._make_charts(twin=False)
         self._wire()
+
+    def _make_charts(self, *, twin: bool) -> None:
+        """The two charts; with a twin, its |e| and T error as one more curve each."""
+        for chart in (self.err_chart, self.ude_chart):
+            if chart is not None:
+                chart.remove()
+        extra = [("|e| twin", TWIN_HEX)] if twin else []
+        with self.charts_folder:
+            gui = self.server.gui
+            self.err_chart = _chart(gui, "payload position error [m]", "[m]", [("e_x", "#d33"), ("e_y", "#393"), ("e_z", "#36c"), ("|e|", "#222"), *extra])
+            extra = [("T twin", TWIN_HEX)] if twin else []
+            self.ude_chart = _chart(gui, "UDE estimation error [N]", "[N]", [("T", "#222"), ("perp 1", "#d33"), ("perp 2", "#393"), ("perp 3", "#36c"), *extra])
+        self._charts_twin = twin
 
     def _wire(self) -> None:
         """GUI events -> runner commands. Events with no client are our own syncs: ignored."""
@@ -235,6 +307,16 @@ class Scene:
         on(self.wind_speed, self._set_wind)
         on(self.gust_btn, self._gust, click=True)
         on(self.clear_btn, r.clear_disturbances, click=True)
+        on(self.fork_ude_btn, lambda: r.fork_twin(ude_enabled=False), click=True)
+        on(self.fork_ckpt_btn, self._fork_checkpoint, click=True)
+        on(self.end_twin_btn, r.end_twin, click=True)
+
+    def _fork_checkpoint(self) -> None:
+        try:
+            model, info = ckpt.load_named(self.models_dir, self.twin_checkpoint.value)
+        except CheckpointError as e:
+            raise ValueError(str(e)) from None
+        self.runner.fork_twin(model=model, info=info)
 
     def _wind_vector(self, speed: float) -> tuple[float, float, float]:
         a = math.radians(float(self.wind_dir.value))
@@ -277,29 +359,51 @@ class Scene:
         names = self._checkpoint_names()
         if tuple(names) != tuple(self.checkpoint.options):
             self.checkpoint.options = names
+            self.twin_checkpoint.options = names
         if st.checkpoint.source == "models/" and st.checkpoint.name in names:
             self._sync("checkpoint", st.checkpoint.name, lambda v: setattr(self.checkpoint, "value", v))
         if self._wind_id is not None and all(i != self._wind_id for i, _ in p.disturbances):
             self._wind_id = None  # cleared elsewhere (API, reset)
             self.wind_speed.value = 0.0
-        self._update_charts()
+        self._sync("legend", (p.twin, st.checkpoint.name, st.ude_enabled), lambda v: setattr(self.legend_md, "content", legend_markdown(p)))
+        if (p.twin is not None) != self._charts_twin:
+            self._make_charts(twin=p.twin is not None)
+        self._update_charts(twin=p.twin is not None)
 
     def _sync(self, key: str, value, apply) -> None:
         if self._synced.get(key, _UNSET) != value:
             apply(value)
             self._synced[key] = value
 
-    def _update_charts(self) -> None:
+    def _update_charts(self, *, twin: bool) -> None:
         t_now = self.runner.latest.status.t
-        d = self.runner.traces(since=t_now - CHART_WINDOW_S, signals=["payload_error", "ude_T_err", "ude_perp_err"])
+        signals = ["payload_error", "ude_T_err", "ude_perp_err"]
+        d = self.runner.traces(since=t_now - CHART_WINDOW_S, signals=signals)
         n = len(d["t"])
         if n < 2:
             return
         k = slice(None, None, max(1, n // CHART_POINTS))
         t, e = d["t"][k], d["payload_error"][k]
-        self.err_chart.data = (t, e[:, 0], e[:, 1], e[:, 2], np.linalg.norm(e, axis=1))
+        err = [t, e[:, 0], e[:, 1], e[:, 2], np.linalg.norm(e, axis=1)]
         perp = d["ude_perp_err"][k]
-        self.ude_chart.data = (t, d["ude_T_err"][k], perp[:, 0], perp[:, 1], perp[:, 2])
+        ude = [t, d["ude_T_err"][k], perp[:, 0], perp[:, 1], perp[:, 2]]
+        if twin:
+            try:
+                w = self.runner.traces(since=t_now - CHART_WINDOW_S, signals=signals, run="twin")
+            except LookupError:  # ended since the check: drawn without it this once
+                w = {"t": np.zeros(0)}
+            # the twin's rows lie on the main run's times; before its fork it is the main run
+            at = np.searchsorted(w["t"], t)
+            has = (at < len(w["t"])) & (w["t"][np.minimum(at, len(w["t"]) - 1)] == t) if len(w["t"]) else np.zeros(len(t), bool)
+            e_twin, T_twin = err[4].copy(), ude[1].copy()
+            if has.any():
+                e_twin[has] = np.linalg.norm(w["payload_error"][at[has]], axis=1)
+                T_twin[has] = w["ude_T_err"][at[has]]
+            err.append(e_twin)
+            ude.append(T_twin)
+        if len(err) - 1 == (5 if self._charts_twin else 4):
+            self.err_chart.data = tuple(err)
+            self.ude_chart.data = tuple(ude)
 
 
 def status_markdown(p: Published) -> str:
@@ -312,6 +416,19 @@ def status_markdown(p: Published) -> str:
     ]
     lines += [f"⚠ {w}" for w in st.warnings]
     return "  \n".join(lines)
+
+
+def legend_markdown(p: Published | None) -> str:
+    """Which bodies are which: the main run solid, the twin translucent cyan."""
+    if p is None or p.twin is None:
+        return "**main run**: solid drones, orange payload · no twin flying"
+    tw, st = p.twin, p.status
+    change = ", ".join(f"{k} = {'on' if v is True else 'off' if v is False else v}" for k, v in tw.variant.items())
+    return (
+        f"**main run** (solid, orange payload): `{st.checkpoint.name}`, UDE {'on' if st.ude_enabled else 'off'}  \n"
+        f"**twin** (translucent, cyan; <span style='color:{TWIN_HEX}'>cyan</span> curves): {change},"
+        f" forked at t = {tw.forked_at_t:.2f} s"
+    )
 
 
 def _chart(gui, title: str, unit: str, series: list[tuple[str, str]]):

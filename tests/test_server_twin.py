@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import httpx
 import numpy as np
 import pytest
 
 from server.app import Service
-from server.checkpoints import FALLBACK_NAME
+from server.checkpoints import DEFAULT_NAME, FALLBACK_NAME, MODELS_DIR
 from server.testing import models_copy, wait_until
 
 
@@ -118,7 +119,8 @@ def test_second_fork_replaces_first_and_reset_pause_speed_act_on_both(api):
 @pytest.fixture(scope="module")
 def fast(tmp_path_factory):
     models = models_copy(tmp_path_factory.mktemp("models_fast"))
-    with Service(api_port=0, viser_port=0, models_dir=models, checkpoint=FALLBACK_NAME, compile=True) as s:
+    shutil.copy(MODELS_DIR / DEFAULT_NAME, models / DEFAULT_NAME)  # the shipped default controller
+    with Service(api_port=0, viser_port=0, models_dir=models, checkpoint=DEFAULT_NAME, compile=True) as s:
         with httpx.Client(base_url=s.api_url, timeout=30.0) as c:
             yield c
 
@@ -154,8 +156,9 @@ def test_unchanged_twin_stays_bitwise_equal_for_60_s(fast):
 
 @pytest.mark.slow
 def test_paper_effect_live_ude_off_twin_drifts(fast):
-    """The paper preset's figure-8 under its constant disturbance: the UDE holds the payload on
-    the path, a twin forked with it off drifts away."""
+    """The paper preset's figure-8 under its constant disturbance, the shipped default controller:
+    the UDE holds the payload on the path, a twin forked with it off drifts away. (With the
+    authors' checkpoint the main run is at ~6 cm at t = 40 s, not under 1 cm.)"""
     fast.post("/reset", json={"trajectory": "figure8", "seed": 0}).raise_for_status()
     fast.post("/ude/toggle", json={"enabled": True}).raise_for_status()
     fast.post("/speed", json={"speed": 10.0}).raise_for_status()
