@@ -3,8 +3,6 @@ changes go through the runner's command queue. Bad input is a 4xx with the reaso
 
 from __future__ import annotations
 
-import io
-import json
 import math
 from pathlib import Path
 from typing import Any, AsyncIterator, Literal
@@ -15,7 +13,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.encoders import jsonable_encoder
 from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, StreamingResponse
 from fastapi.routing import APIRoute
 from pydantic import ValidationError
 from starlette.datastructures import Headers, UploadFile
@@ -28,6 +26,7 @@ from sim_core.disturbance import ForceDisturbance, WindDisturbance
 from sim_core.traces import SIGNALS
 
 from server import checkpoints as ckpt
+from server.encode import TraceBodies
 from server.runner import Conflict, LoopNotRunning, Published, Runner, RunStatus
 from server.schemas import (
     ActiveDisturbance,
@@ -56,7 +55,7 @@ from server.schemas import (
 
 DEFAULT_SIGNALS = ("payload_error", "ude_T_err", "ude_perp_err")
 _JSON_BODY_MAX = 64 * 1024
-_INLINE_VALUES = 20_000
+_INLINE_ROWS = 1_000
 _MULTIPART_OVERHEAD = 64 * 1024
 
 _CHECKPOINT_BODY = {
@@ -97,6 +96,7 @@ _TRACES_RESPONSES: dict[int | str, dict[str, Any]] = {
 
 def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
     """The API of one running service."""
+    bodies = TraceBodies()
     app = FastAPI(
         title="slungsim live service",
         description="Three quadrotors and a slung payload under N-CCM + UDE, flying in real time.",
@@ -201,15 +201,17 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
         """The ring buffer (10 min at 100 Hz) of the current run, scenario 0 (the twin's: since its fork)."""
         names = parse_signals(signals)
         try:
-            data = runner.traces(since=since, signals=names, run=run)
+            segments = runner.with_traces(lambda st: bodies.plan(st, since=since, names=names, format=format), run=run)
         except LookupError as e:
             raise HTTPException(404, str(e)) from None
-        encode = (lambda: traces_csv(data, names)) if format == "csv" else (lambda: traces_json(data))
-        # Pollers ask for a few new rows: encode inline. A long history goes to a worker thread
-        # so it does not hold up the event loop's other requests.
-        values = sum(v.size for v in data.values())
-        body = encode() if values <= _INLINE_VALUES else await run_in_threadpool(encode)
-        return Response(body, media_type="text/csv" if format == "csv" else "application/json")
+        media = "text/csv" if format == "csv" else "application/json"
+        chunks = bodies.csv(segments, names, SIGNALS) if format == "csv" else bodies.json(segments, names)
+        # Pollers ask for a few new rows: encode inline. A long history streams from a worker
+        # thread in pieces (server.encode says why), so neither the event loop's other requests
+        # nor the sim thread wait for all of it.
+        if sum(seg[-1] for seg in segments) <= _INLINE_ROWS:
+            return Response(b"".join(chunks), media_type=media)
+        return StreamingResponse(chunks, media_type=media)
 
     @app.post(
         "/twin",
@@ -391,28 +393,6 @@ def parse_signals(spec: str) -> list[str]:
     if unknown:
         raise HTTPException(400, f"unknown signal(s) {', '.join(map(repr, unknown))}; known: {', '.join(SIGNALS)}")
     return list(dict.fromkeys(names))
-
-
-def _jsonable(a: np.ndarray) -> Any:
-    if np.isfinite(a).all():
-        return a.tolist()
-    return np.where(np.isfinite(a), a, None).tolist()  # JSON has no NaN: null instead
-
-
-def traces_json(data: dict[str, np.ndarray]) -> bytes:
-    return json.dumps({k: _jsonable(v) for k, v in data.items()}, separators=(",", ":")).encode()
-
-
-def traces_csv(data: dict[str, np.ndarray], names: list[str]) -> str:
-    cols, header = [data["t"][:, None]], ["t"]
-    for n in names:
-        # the width from the signal's shape, not -1: a window with no rows yet must still reshape
-        v = data[n].reshape(len(data["t"]), int(np.prod(data[n].shape[1:], dtype=int)))
-        cols.append(v)
-        header += [n] if data[n].ndim == 1 else [f"{n}_{i}" for i in range(v.shape[1])]
-    buf = io.StringIO()
-    np.savetxt(buf, np.concatenate(cols, 1), delimiter=",", fmt="%.10g", header=",".join(header), comments="")
-    return buf.getvalue()
 
 
 def loading(fn, *args, field: str | tuple[str, ...]):

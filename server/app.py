@@ -27,6 +27,7 @@ from server.runner import TRACE_CAPACITY, Runner
 from server.scene import Scene
 
 START_TIMEOUT_S = 15.0
+GIL_SWITCH_S = 0.0005  # see Service.start
 
 
 def _bind(host: str, port: int) -> socket.socket:
@@ -114,6 +115,10 @@ class Service:
 
     def start(self) -> Service:
         """Fly at once, then open the scene and the API; returns when both accept connections."""
+        # The sim thread waits for the GIL each time it takes it back (after a torch kernel, a
+        # sleep) while a request thread runs Python; the default 5 ms switch interval is half a
+        # 10 ms period. Process-wide, hence here, where the process is the service.
+        sys.setswitchinterval(GIL_SWITCH_S)
         self._sock = _bind(self.host, self._api_port)
         try:
             _check_free(self.host, self._viser_port)

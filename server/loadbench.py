@@ -72,7 +72,16 @@ async def _client(url: str, *, end: float, interval: float, toggle_every: float,
 
 
 async def _mixed_client(
-    url: str, role: str, *, end: float, interval: float, toggle_every: float, names: list[str], lat: dict, errors: list
+    url: str,
+    role: str,
+    *,
+    end: float,
+    interval: float,
+    toggle_every: float,
+    names: list[str],
+    lat: dict,
+    errors: list,
+    recoveries: list,
 ):
     """One client of the mixed run; polls like ``_client`` between its role's actions."""
     rng = random.Random()
@@ -92,12 +101,18 @@ async def _mixed_client(
                 return None
             return r
 
-        every = {"push": 3.0, "swap": 15.0, "toggle": toggle_every, "download": 10.0}.get(role, 0.0)
+        every = {"push": 5.0, "swap": 15.0, "toggle": toggle_every, "download": 10.0}.get(role, 0.0)
         next_act = time.monotonic() + rng.uniform(0, every or 1.0)
         since, pushes = None, 0
         await asyncio.sleep(rng.uniform(0, interval))
         while time.monotonic() < end:
             r = await timed("state", "GET", "/state")
+            if r is not None and role == "push" and r.json()["state"] == "out-of-domain":
+                # a pile-up of pushes can take the payload out of its domain: fly on, counted
+                recoveries.append(r.json()["t"])
+                await timed("reset", "POST", "/reset", json={})
+                since = None
+                continue
             if since is None and r is not None:
                 since = r.json()["t"] - 1.0
             params = {"signals": "payload_error,ude_T_err"} | ({} if since is None else {"since": since})
@@ -110,13 +125,13 @@ async def _mixed_client(
                     if pushes % 7 == 0:
                         await timed("clear", "DELETE", "/disturbance")
                     elif pushes % 2:
-                        force = [round(rng.uniform(-1.0, 1.0), 2) for _ in range(3)]
+                        force = [round(rng.uniform(-0.5, 0.5), 2) for _ in range(3)]
                         target = rng.choice(["payload", "drone1", "drone2", "drone3"])
-                        body = {"force": force, "target": target, "duration_s": rng.uniform(0.3, 2.0), "ramp_s": 0.1}
+                        body = {"force": force, "target": target, "duration_s": rng.uniform(0.3, 1.5), "ramp_s": 0.1}
                         await timed("push", "POST", "/disturbance", json=body)
                     else:
-                        wind = [round(rng.uniform(-6.0, 6.0), 1), round(rng.uniform(-6.0, 6.0), 1), 0.0]
-                        body = {"wind_velocity": wind, "duration_s": rng.uniform(2.0, 6.0), "ramp_s": 0.5}
+                        wind = [round(rng.uniform(-3.0, 3.0), 1), round(rng.uniform(-3.0, 3.0), 1), 0.0]
+                        body = {"wind_velocity": wind, "duration_s": rng.uniform(2.0, 5.0), "ramp_s": 0.5}
                         await timed("wind", "POST", "/disturbance", json=body)
                 elif role == "swap":
                     await timed("swap", "POST", "/checkpoints/load", json={"name": rng.choice(names)})
@@ -164,6 +179,7 @@ async def _bench(
     lat: dict[str, list] = {"state": [], "traces": [], "toggle": []}
     errors: list[str] = []
     rss: list[tuple[float, float]] = []
+    recoveries: list[float] = []
     async with httpx.AsyncClient(base_url=url, timeout=30.0) as c:
         names = [e["name"] for e in (await c.get("/checkpoints")).json()["checkpoints"]]
         active = (await c.get("/checkpoints")).json()["active"]["name"]
@@ -179,7 +195,9 @@ async def _bench(
         if mix == "mixed":
             roles = [MIX_ROLES[i % len(MIX_ROLES)] for i in range(clients)]
             runs = [
-                _mixed_client(url, r, end=end, interval=interval, toggle_every=toggle_every, names=names, lat=lat, errors=errors)
+                _mixed_client(
+                    url, r, end=end, interval=interval, toggle_every=toggle_every, names=names, lat=lat, errors=errors, recoveries=recoveries
+                )
                 for r in roles
             ]
         else:
@@ -215,6 +233,7 @@ async def _bench(
         "mix": mix,
         "twin": twin,
         "twin_alive": None if twin_state is None else twin_state["alive"],
+        "resets_after_leaving_domain": len(recoveries),
         "memory": memory,
         "clients": clients,
         "duration_s": round(w1 - w0, 2),

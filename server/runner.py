@@ -215,6 +215,15 @@ class Runner:
             a = store.arrays(since=since, signals=signals)
         return {k: v if k == "t" else v[:, 0] for k, v in a.items()}
 
+    def with_traces(self, fn: Callable[[Traces], T], *, run: Run = "main") -> T:
+        """fn(the run's trace ring) under the ring's lock, which the sim thread takes to append
+        a row: keep fn short. LookupError for run="twin" while none flies."""
+        with self._trace_lock:
+            store = self._traces if run == "main" else self._twin_traces
+            if store is None:
+                raise LookupError("no twin is flying: POST /twin forks one")
+            return fn(store)
+
     # ----- commands: each runs in the sim thread between two steps -----
 
     def call(self, fn: Callable[[], T], *, timeout: float = COMMAND_TIMEOUT_S) -> T:
