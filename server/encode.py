@@ -18,6 +18,7 @@ from typing import Iterator
 import numpy as np
 
 CHUNK_ROWS = 500  # ~4,000 numbers of the default signals: well under a millisecond per piece
+STREAM_BYTES = 256 * 1024  # cached text goes out in pieces this large: each piece is a thread hop
 
 
 def _jsonable(a: np.ndarray):
@@ -125,6 +126,12 @@ class TraceBodies:
         return text
 
     def json(self, segments: list[tuple], names: list[str]) -> Iterator[bytes]:
+        return _coalesce(self._json(segments, names))
+
+    def csv(self, segments: list[tuple], names: list[str], widths: dict[str, tuple[int, ...]]) -> Iterator[bytes]:
+        return _coalesce(self._csv(segments, names, widths))
+
+    def _json(self, segments: list[tuple], names: list[str]) -> Iterator[bytes]:
         yield b"{"
         for j, name in enumerate(["t", *names]):
             yield (("," if j else "") + json.dumps(name) + ":[").encode()
@@ -134,9 +141,23 @@ class TraceBodies:
             yield b"]"
         yield b"}"
 
-    def csv(self, segments: list[tuple], names: list[str], widths: dict[str, tuple[int, ...]]) -> Iterator[bytes]:
+    def _csv(self, segments: list[tuple], names: list[str], widths: dict[str, tuple[int, ...]]) -> Iterator[bytes]:
         empty = {"t": np.zeros(0)} | {n: np.zeros((0, *widths[n])) for n in names}
         header, _ = csv_header(empty, names)
         yield (",".join(header) + "\n").encode()
         for seg in segments:
             yield self._piece(seg, tuple(names), lambda r: b"".join(csv_chunks(r, names, rows=len(r["t"]) or 1)).split(b"\n", 1)[1])
+
+
+def _coalesce(pieces: Iterator[bytes], size: int = STREAM_BYTES) -> Iterator[bytes]:
+    """pieces joined into runs of about size bytes (the last one shorter)."""
+    buf: list[bytes] = []
+    n = 0
+    for p in pieces:
+        buf.append(p)
+        n += len(p)
+        if n >= size:
+            yield b"".join(buf)
+            buf, n = [], 0
+    if buf:
+        yield b"".join(buf)
