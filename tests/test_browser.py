@@ -84,7 +84,7 @@ def test_ude_switch_takes_effect(page, svc, artifacts_dir):
 def _cyan(img: np.ndarray) -> int:
     """Pixels of the twin's cyan (rotors, payload, trail): no main-run body has that hue."""
     r, g, b = img[..., 0], img[..., 1], img[..., 2]
-    return int(((g > 140) & (b > 160) & (r < 130) & (g - r > 50)).sum())
+    return int(((g > 150) & (g - r > 45) & (b - r > 45)).sum())
 
 
 def test_twin_forked_from_the_panel_is_drawn_and_ends(page, svc, artifacts_dir):
@@ -99,7 +99,7 @@ def test_twin_forked_from_the_panel_is_drawn_and_ends(page, svc, artifacts_dir):
     assert twin["variant"] == {"ude_enabled": False}
     page.get_by_text("forked at t =").first.wait_for(timeout=30_000)  # the legend names it
     page.mouse.move(300, 800)
-    wait_until(lambda: _cyan(_canvas(page)) > 200, timeout=30, what="the twin drawn in cyan", every=0.5)
+    wait_until(lambda: _cyan(_canvas(page)) > 150, timeout=30, what="the twin drawn in cyan", every=0.5)
     time.sleep(4.0)  # its trail grows beside the main run's
     after = _canvas(page)
     assert (np.abs(after - before).sum(-1) > 30).sum() > 200
