@@ -31,6 +31,8 @@ import numpy as np
 
 from server.testing import spawn_serve
 
+SERVE_TRACE_SECONDS = 600.0  # serve --trace-seconds default (server.runner.TRACE_CAPACITY at 100 Hz)
+
 POLL_KINDS = ("state", "traces")
 # out of every 20 clients of the mixed run
 MIX_ROLES = ("push",) * 2 + ("swap", "toggle") + ("download",) * 2 + ("poll",) * 14
@@ -219,12 +221,12 @@ async def _bench(
 
     memory = None
     if rss:
-        # the ring (and a twin's) is allocated whole; "full" is also when every row has been written
-        full_at = (trace_seconds or 0.0) + 2.0
+        # the ring (and a twin's) is allocated and filled at the start; full: every row written
+        full_at = (trace_seconds or SERVE_TRACE_SECONDS) + 2.0
         after = [m for t, m in rss if t >= full_at] or [rss[-1][1]]
         memory = {
             "rss_start_mb": round(rss[0][1], 1),
-            "rss_when_ring_full_mb": round(after[0], 1),
+            "rss_when_ring_full_mb": round(after[0], 1),  # the last sample if it never filled
             "rss_max_after_full_mb": round(max(after), 1),
             "rss_end_mb": round(rss[-1][1], 1),
             "ring_full_after_s": full_at,
