@@ -23,10 +23,11 @@ from sim_core.params import preset as make_preset
 
 from server import checkpoints as ckpt
 from server.api import create_app
-from server.runner import Runner
+from server.runner import TRACE_CAPACITY, Runner
 from server.scene import Scene
 
 START_TIMEOUT_S = 15.0
+GIL_SWITCH_S = 0.0005  # see Service.start
 
 
 def _bind(host: str, port: int) -> socket.socket:
@@ -80,6 +81,7 @@ class Service:
         models_dir: Path | None = None,
         speed: float = 1.0,
         compile: bool = False,
+        trace_seconds: float = TRACE_CAPACITY / 100,
     ) -> None:
         models_dir = assets.models_dir() if models_dir is None else models_dir
         self.host, self.models_dir = host, models_dir
@@ -92,7 +94,10 @@ class Service:
         model, info = ckpt.load_named(models_dir, checkpoint)
         loop = _compiled_loop(params, model, trajectory, warnings) if compile else None
         loop = loop or ClosedLoop(params, model, trajectory=trajectory)
-        self.runner = Runner(loop, checkpoint=info, speed=speed, warnings=tuple(warnings))
+        if not 1 <= trace_seconds <= 3600:
+            raise ValueError(f"trace_seconds {trace_seconds} outside [1, 3600]")
+        capacity = int(round(trace_seconds / params.dt))
+        self.runner = Runner(loop, checkpoint=info, speed=speed, trace_capacity=capacity, warnings=tuple(warnings))
         self._api_port, self._viser_port = api_port, viser_port
         self.viser: viser.ViserServer | None = None
         self.scene: Scene | None = None
@@ -110,6 +115,10 @@ class Service:
 
     def start(self) -> Service:
         """Fly at once, then open the scene and the API; returns when both accept connections."""
+        # The sim thread waits for the GIL each time it takes it back (after a torch kernel, a
+        # sleep) while a request thread runs Python; the default 5 ms switch interval is half a
+        # 10 ms period. Process-wide, hence here, where the process is the service.
+        sys.setswitchinterval(GIL_SWITCH_S)
         self._sock = _bind(self.host, self._api_port)
         try:
             _check_free(self.host, self._viser_port)
