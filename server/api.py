@@ -318,13 +318,17 @@ def _all_finite(s: dict, fields) -> bool:
     return all(np.isfinite(np.asarray(s[k], dtype=float)).all() for k in fields)
 
 
+def _forces_errors(s: dict) -> tuple[Forces | None, Errors | None]:
+    """A snapshot's forces and errors; a step that went NaN (the run failed on it) has none to
+    report: null, not NaN."""
+    if "zeta_cmd" in s and _all_finite(s, Forces.model_fields) and _all_finite(s, Errors.model_fields):
+        return Forces(**{k: s[k] for k in Forces.model_fields}), Errors(**{k: s[k] for k in Errors.model_fields})
+    return None, None
+
+
 def state_response(p: Published) -> StateResponse:
     s = p.snapshot
-    forces = errors = None
-    # A step that went NaN (the run failed on it) has no forces to report: null, not NaN.
-    if "zeta_cmd" in s and _all_finite(s, Forces.model_fields) and _all_finite(s, Errors.model_fields):
-        forces = Forces(**{k: s[k] for k in Forces.model_fields})
-        errors = Errors(**{k: s[k] for k in Errors.model_fields})
+    forces, errors = _forces_errors(s)
     return StateResponse(
         **dict(p.status),
         x=s["x"],
@@ -344,9 +348,7 @@ def twin_state(p: Published) -> TwinState | None:
     if p.twin is None or p.twin_snapshot is None:
         return None
     s = p.twin_snapshot
-    errors = None
-    if "zeta_cmd" in s and _all_finite(s, Forces.model_fields) and _all_finite(s, Errors.model_fields):
-        errors = Errors(**{k: s[k] for k in Errors.model_fields})
+    _, errors = _forces_errors(s)
     return TwinState(
         **dict(p.twin),
         alive=s["alive"],
