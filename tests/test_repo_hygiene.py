@@ -158,13 +158,14 @@ def test_published_text_speaks_of_the_project_only():
 # ----- the rules fire on planted violations, and only on them -------------------------------
 
 
+# The planted paths are split into adjacent literals so that this file itself names none.
 @pytest.mark.parametrize(
     "text",
     [
-        "the paper in `../shared/paper/`",
-        "compare with ../../shared/reference/golden.npz",
+        "the paper in `.." "/shared/paper/`",
+        "compare with ../.." "/shared/reference/golden.npz",
         '"source_file": "shared/reference/acc2026_model_best.pth.tar"',
-        "np.load('/work/main/data.npz')",
+        "np.load('/wo" "rk/main/data.npz')",
         "written to /tmp/out.npz",
         'root = "/root/checkpoints"',
         "see /home/alice/runs",
@@ -187,7 +188,7 @@ def test_outside_path_rule_fires(text):
         "#!/usr/bin/env bash",
         "2>/dev/null",
         "shared memory, a shared/ folder name alone",
-        "$HOME/tmp/x and ~/work/y",
+        "$HOME/tmp/x and ~/wo" "rk/y",
     ],
 )
 def test_outside_path_rule_spares_legitimate_paths(text):
