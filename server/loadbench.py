@@ -38,33 +38,46 @@ POLL_KINDS = ("state", "traces")
 MIX_ROLES = ("push",) * 2 + ("swap", "toggle") + ("download",) * 2 + ("poll",) * 14
 
 
+def _timer(c: httpx.AsyncClient, lat: dict, errors: list):
+    """``timed(kind, method, path, **kw)``: the response (body read) if 200, else None; its
+    latency goes to lat[kind], a failure to errors."""
+
+    async def timed(kind: str, method: str, path: str, **kw) -> httpx.Response | None:
+        t0 = time.perf_counter()
+        try:
+            r = await c.request(method, path, **kw)
+            await r.aread()
+        except httpx.HTTPError as e:
+            errors.append(f"{kind}: {type(e).__name__}")
+            return None
+        lat.setdefault(kind, []).append(time.perf_counter() - t0)
+        if r.status_code != 200:
+            errors.append(f"{kind}: HTTP {r.status_code}")
+            return None
+        return r
+
+    return timed
+
+
+async def _poll_traces(timed, state: httpx.Response | None, since: float | None) -> float | None:
+    """The new rows of /traces since the last poll (the last second at first); returns the new since."""
+    if since is None and state is not None:
+        since = state.json()["t"] - 1.0
+    params = {"signals": "payload_error,ude_T_err"} | ({} if since is None else {"since": since})
+    r = await timed("traces", "GET", "/traces", params=params)
+    if r is not None and (t := r.json()["t"]):
+        since = t[-1]
+    return since
+
+
 async def _client(url: str, *, end: float, interval: float, toggle_every: float, lat: dict[str, list], errors: list):
     async with httpx.AsyncClient(base_url=url, timeout=10.0) as c:
-
-        async def timed(kind: str, method: str, path: str, **kw) -> httpx.Response | None:
-            t0 = time.perf_counter()
-            try:
-                r = await c.request(method, path, **kw)
-            except httpx.HTTPError as e:
-                errors.append(f"{kind}: {type(e).__name__}")
-                return None
-            lat[kind].append(time.perf_counter() - t0)
-            if r.status_code != 200:
-                errors.append(f"{kind}: HTTP {r.status_code}")
-                return None
-            return r
-
+        timed = _timer(c, lat, errors)
         since = None
         next_toggle = time.monotonic() + random.uniform(0, toggle_every)
         await asyncio.sleep(random.uniform(0, interval))  # spread the clients out
         while time.monotonic() < end:
-            r = await timed("state", "GET", "/state")
-            if since is None and r is not None:
-                since = r.json()["t"] - 1.0
-            params = {"signals": "payload_error,ude_T_err"} | ({} if since is None else {"since": since})
-            r = await timed("traces", "GET", "/traces", params=params)
-            if r is not None and (t := r.json()["t"]):
-                since = t[-1]
+            since = await _poll_traces(timed, await timed("state", "GET", "/state"), since)
             if time.monotonic() >= next_toggle:
                 # off then straight back on: exercises the command queue without flying UDE-less
                 await timed("toggle", "POST", "/ude/toggle", json={"enabled": False})
@@ -88,21 +101,7 @@ async def _mixed_client(
     """One client of the mixed run; polls like ``_client`` between its role's actions."""
     rng = random.Random()
     async with httpx.AsyncClient(base_url=url, timeout=10.0) as c:
-
-        async def timed(kind: str, method: str, path: str, **kw) -> httpx.Response | None:
-            t0 = time.perf_counter()
-            try:
-                r = await c.request(method, path, **kw)
-                await r.aread()
-            except httpx.HTTPError as e:
-                errors.append(f"{kind}: {type(e).__name__}")
-                return None
-            lat.setdefault(kind, []).append(time.perf_counter() - t0)
-            if r.status_code != 200:
-                errors.append(f"{kind}: HTTP {r.status_code}")
-                return None
-            return r
-
+        timed = _timer(c, lat, errors)
         every = {"push": 5.0, "swap": 15.0, "toggle": toggle_every, "download": 10.0}.get(role, 0.0)
         next_act = time.monotonic() + rng.uniform(0, every or 1.0)
         since, pushes = None, 0
@@ -115,12 +114,7 @@ async def _mixed_client(
                 await timed("reset", "POST", "/reset", json={})
                 since = None
                 continue
-            if since is None and r is not None:
-                since = r.json()["t"] - 1.0
-            params = {"signals": "payload_error,ude_T_err"} | ({} if since is None else {"since": since})
-            r = await timed("traces", "GET", "/traces", params=params)
-            if r is not None and (t := r.json()["t"]):
-                since = t[-1]
+            since = await _poll_traces(timed, r, since)
             if role != "poll" and time.monotonic() >= next_act:
                 if role == "push":
                     pushes += 1
