@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from sim_core.ccm.model import ARCHS, CCMModel, build_model
+from sim_core.ccm.model import ARCHS, HIDDEN, MAX_METRIC_HIDDEN, CCMModel, build_model
 
 FORMAT = "slungsim-ccm"
 FORMAT_VERSION = 1
@@ -204,7 +204,10 @@ def load_checkpoint(
         arch = cfg.get("arch", "acc2026")  # files written before the field existed
         if arch not in ARCHS:
             raise CheckpointError(f"{name}: unknown metric architecture {arch!r} (known: {', '.join(ARCHS)})")
-        model = build_model(arch, f_b=f_b or stored_fb, a=a or stored_a, w_lb=w_lb)
+        hidden = cfg.get("metric_hidden", HIDDEN)  # files written before the field existed
+        if isinstance(hidden, bool) or not isinstance(hidden, int) or not 1 <= hidden <= MAX_METRIC_HIDDEN:
+            raise CheckpointError(f"{name}: metric_hidden = {hidden!r} is not an integer in [1, {MAX_METRIC_HIDDEN}]")
+        model = build_model(arch, f_b=f_b or stored_fb, a=a or stored_a, w_lb=w_lb, metric_hidden=hidden)
         sd = _check_state(obj.get("state_dict"), model.state_dict(), "state_dict", name)
         model.load_state_dict({k: v.to(torch.float64) for k, v in sd.items()})
         info.update(format=FORMAT, arch=arch, card=obj.get("card", {}))
@@ -242,7 +245,9 @@ def save_checkpoint(
     obj = {
         "format": FORMAT,
         "version": FORMAT_VERSION,
-        "controller": {"arch": model.arch, "f_b": model.f_b, "a": model.a, "w_lb": model.w_lb},
+        "controller": {
+            "arch": model.arch, "f_b": model.f_b, "a": model.a, "w_lb": model.w_lb, "metric_hidden": model.metric_hidden,
+        },
         "state_dict": {k: v.detach().cpu().to(dtype or v.dtype).clone() for k, v in model.state_dict().items()},
         # Through JSON so the card holds plain types only (a str subclass would pickle as a class).
         "card": json.loads(json.dumps(card or {})),

@@ -1,7 +1,8 @@
 """The N-CCM networks: controller gains K1, K2 and the dual metric W.
 
 K1 (B, 54, 18) and K2 (B, 9, 54) come from MLPs of z = [x[3:18], x*[3:18]] (B, 30).
-Two metric architectures (``arch``):
+The hidden layers have 128 units (the authors' width); the metric's width is a setting
+(``metric_hidden``), the controller's is not. Two metric architectures (``arch``):
 - ``acc2026`` (the authors'): L (B, 18, 18) from an MLP of x[3:18], W = L^T L + w_lb I.
 - ``c3m-structured``: L = [[L_qq(r), L_qv(x)], [0, L_vv(x)]] (9x9 blocks), so the position block
   W_qq = L_qq^T L_qq + w_lb I depends on the cable projections r = x[3:9] only. Since G = [0; b(x)]
@@ -16,7 +17,8 @@ from torch import nn
 
 from sim_core.state import CABLE_PROJ, N_INPUT, N_STATE, NET_INPUT, POSITIONS
 
-HIDDEN = 128
+HIDDEN = 128  # the authors' width; the controller always has it, the metric by default
+MAX_METRIC_HIDDEN = 1024
 N_NET_IN = NET_INPUT.stop - NET_INPUT.start  # 15
 N_POS = POSITIONS.stop - POSITIONS.start  # 9
 K1_ROWS = 3 * N_STATE  # 54
@@ -52,15 +54,18 @@ class CCMModel(nn.Module):
     arch = "acc2026"
     c2_by_construction = False
 
-    def __init__(self, *, f_b: float = 3.0, a: float = 0.3, w_lb: float = 0.1) -> None:
+    def __init__(self, *, f_b: float = 3.0, a: float = 0.3, w_lb: float = 0.1, metric_hidden: int = HIDDEN) -> None:
         super().__init__()
+        if not 1 <= int(metric_hidden) <= MAX_METRIC_HIDDEN:
+            raise ValueError(f"metric_hidden must be in [1, {MAX_METRIC_HIDDEN}] (got {metric_hidden})")
         self.model_u_w1 = mlp(2 * N_NET_IN, K1_ROWS * N_STATE)
         self.model_u_w2 = mlp(2 * N_NET_IN, N_INPUT * K1_ROWS)
+        self.metric_hidden = int(metric_hidden)
         self._build_metric()
         self.f_b, self.a, self.w_lb = float(f_b), float(a), float(w_lb)
 
     def _build_metric(self) -> None:
-        self.model_W = mlp(N_NET_IN, N_STATE * N_STATE, bias_out=False)
+        self.model_W = mlp(N_NET_IN, N_STATE * N_STATE, bias_out=False, hidden=self.metric_hidden)
 
     def gains(self, x: torch.Tensor, x_ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """x, x_ref: (B, 18) -> K1 (B, 54, 18), K2 (B, 9, 54)."""
@@ -125,8 +130,9 @@ class StructuredCCMModel(CCMModel):
     c2_by_construction = True
 
     def _build_metric(self) -> None:
-        self.model_Wbot = mlp(CABLE_PROJ.stop - CABLE_PROJ.start, N_POS * N_POS, bias_out=False)
-        self.model_W = mlp(N_NET_IN, N_STATE * N_POS, bias_out=False)
+        h = self.metric_hidden
+        self.model_Wbot = mlp(CABLE_PROJ.stop - CABLE_PROJ.start, N_POS * N_POS, bias_out=False, hidden=h)
+        self.model_W = mlp(N_NET_IN, N_STATE * N_POS, bias_out=False, hidden=h)
 
     def metric_factor(
         self, x: torch.Tensor, dx: torch.Tensor | None = None
@@ -145,7 +151,7 @@ class StructuredCCMModel(CCMModel):
 
 
 def build_model(arch: str = "acc2026", **kw: float) -> CCMModel:
-    """A fresh model of the named metric architecture; kw: f_b, a, w_lb."""
+    """A fresh model of the named metric architecture; kw: f_b, a, w_lb, metric_hidden."""
     if arch == "acc2026":
         return CCMModel(**kw)
     if arch == "c3m-structured":

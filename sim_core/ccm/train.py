@@ -17,7 +17,7 @@ import platform
 import subprocess
 import time
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Callable, Literal
 
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -27,8 +27,8 @@ from sim_core.ccm import certify as cert
 from sim_core.ccm.checkpoint import CheckpointError, load_plain, save_checkpoint
 from sim_core.ccm.data import Samples, generator, sample_training
 from sim_core.ccm.device import DeviceError, select_device
-from sim_core.ccm.losses import batch_loss, model_loss
-from sim_core.ccm.model import ARCHS, CCMModel, build_model
+from sim_core.ccm.losses import batch_loss, conditions, model_loss, screen
+from sim_core.ccm.model import ARCHS, HIDDEN, MAX_METRIC_HIDDEN, CCMModel, build_model
 from sim_core.params import PhysicalParams
 
 STATE_FORMAT = "slungsim-ccm-train-state"
@@ -46,6 +46,7 @@ class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     arch: Literal[ARCHS] = Field("c3m-structured", description="metric architecture")
+    metric_hidden: int = Field(HIDDEN, ge=8, le=MAX_METRIC_HIDDEN, description="hidden units of the metric networks (the controller's stay 128)")
     n_train: int = Field(786432, ge=1, le=4_194_304, description="training samples")
     n_val: int = Field(8192, ge=1, le=1_048_576, description="validation samples (model selection)")
     batch: int = Field(256, ge=1, le=65536)
@@ -72,6 +73,9 @@ class TrainConfig(BaseModel):
     compile: bool = Field(True, description="torch.compile the loss (a ~50 s build cold, seconds from the cache; eager if the build fails)")
     certify_samples: int = Field(32768, ge=0, le=1_048_576, description="held-out samples in the card (0: skip)")
     certify_horizon_s: float = Field(63.0, gt=0, le=1000, description="span of the references certified")
+    certify_lam: float | None = Field(
+        None, ge=0, le=10, description="contraction rate of the card's certification and of the validation p1_certify (null: lam)"
+    )
 
     @model_validator(mode="after")
     def _check(self) -> "TrainConfig":
@@ -142,12 +146,23 @@ def card_path(out: str | os.PathLike) -> Path:
     return Path(out).with_suffix(".json")
 
 
+def certify_lam(cfg: TrainConfig) -> float:
+    """The contraction rate the card certifies (and the validation's p1_certify is at)."""
+    return cfg.lam if cfg.certify_lam is None else cfg.certify_lam
+
+
 def _validate(model: CCMModel, val: Samples, cfg: TrainConfig) -> dict[str, float]:
     sums: dict[str, float] = {}
+    lam_c = certify_lam(cfg)
     with torch.no_grad():
         for i in range(0, len(val), 4096):
             chunk = val.index(slice(i, i + 4096))
             loss, parts = model_loss(model, chunk, lam=cfg.lam, w_ub=cfg.w_ub, margin=cfg.margin, c2_weight=cfg.c2_weight)
+            if lam_c == cfg.lam:
+                parts["p1_certify"] = parts["p1"]
+            else:  # runs that train at one rate and are judged at another compare on this figure
+                sc = screen(conditions(model, chunk), lam=lam_c, w_ub=cfg.w_ub, margin=cfg.margin)
+                parts["p1_certify"] = sc.p1.double().mean().item()
             for k, v in {"loss": loss.item(), **parts}.items():
                 sums[k] = sums.get(k, 0.0) + v * len(chunk)
     return {k: v / len(val) for k, v in sums.items()}
@@ -175,9 +190,12 @@ def train(
     resume: bool = False,
     progress: bool = True,
     p: PhysicalParams | None = None,
+    on_epoch: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) training; writes ``out`` and its JSON card; returns the card.
 
+    on_epoch: called with each epoch's history record once its state is saved (a search
+    scheduler reads the validation figures there; an exception it raises ends the run).
     Raises TrainError (NaN, bad resume state) with the epoch and the reason.
     """
     p = p or PhysicalParams()
@@ -197,7 +215,7 @@ def train(
     version = code_version()  # of the code as loaded now, not as it may be when the run ends
 
     torch.manual_seed(cfg.seed)
-    model = build_model(cfg.arch, f_b=cfg.f_b, a=cfg.a, w_lb=cfg.w_lb).to(dtype)
+    model = build_model(cfg.arch, f_b=cfg.f_b, a=cfg.a, w_lb=cfg.w_lb, metric_hidden=cfg.metric_hidden).to(dtype)
     opt = make_optimizer(model, cfg.lr)
     start_epoch, wall_prev, history = 0, 0.0, []
     best: dict[str, Any] = {"epoch": -1, "p1": -1.0, "loss": math.inf, "state": None}
@@ -283,8 +301,10 @@ def train(
                 f" | val loss {val['loss']:.4f} p1 {val['p1']:.4f} p2 {val['p2']:.4f} | {wall:.0f} s"
             )
         _save_state(sp, cfg_json, model, opt, epoch + 1, wall, history, best)
+        if on_epoch is not None:
+            on_epoch(record)
 
-    final = build_model(cfg.arch, f_b=cfg.f_b, a=cfg.a, w_lb=cfg.w_lb).to(dtype)
+    final = build_model(cfg.arch, f_b=cfg.f_b, a=cfg.a, w_lb=cfg.w_lb, metric_hidden=cfg.metric_hidden).to(dtype)
     final.load_state_dict(best["state"])
     train_wall = wall_prev + time.perf_counter() - t0
     card: dict[str, Any] = {
@@ -320,11 +340,11 @@ def train(
 def certification(
     model: CCMModel, cfg: TrainConfig, *, p: PhysicalParams, device: torch.device | str = "cpu", progress: bool = False
 ) -> dict[str, Any]:
-    """The card's certification section: ``certify`` at the config's samples, lambda, seed and
-    horizon (the ``certify`` stream), with its wall time."""
+    """The card's certification section: ``certify`` at the config's samples, rate
+    (``certify_lam``), seed and horizon (the ``certify`` stream), with its wall time."""
     t1 = time.perf_counter()
     rep = cert.certify(
-        model, samples=cfg.certify_samples, lam=cfg.lam, seed=cfg.seed,
+        model, samples=cfg.certify_samples, lam=certify_lam(cfg), seed=cfg.seed,
         horizon_s=cfg.certify_horizon_s, p=p, device=device, progress=progress,
     )
     return {**cert.public(rep), "wall_s": time.perf_counter() - t1}
