@@ -16,15 +16,17 @@ from sim_core.ccm import cli as ccm_cli
 
 def build_parser() -> sim_cli._Parser:
     """The whole command line: simulate, paper, bench (sim_core), train, certify (sim_core.ccm),
-    campaign (sim_core.campaign), serve (server)."""
+    campaign (sim_core.campaign), sweep (sim_core.sweep), serve (server)."""
     from server import cli as server_cli
     from sim_core.campaign import cli as campaign_cli
+    from sim_core.sweep import cli as sweep_cli
 
     ap = sim_cli._Parser(prog="slungsim", description=__doc__.splitlines()[0].replace("``", ""))
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=sim_cli._Parser)
     sim_cli.add_parsers(sub)
     ccm_cli.add_parsers(sub)
     campaign_cli.add_parser(sub)
+    sweep_cli.add_parser(sub)
     server_cli.add_parsers(sub)
     return ap
 
