@@ -22,7 +22,8 @@ EPILOG = """\
 examples:
   slungsim sweep sweeps/default.yaml --out out/sweep
   slungsim sweep sweeps/default.yaml --out out/sweep --workers 2
-  slungsim sweep sweeps/default.yaml --engine ray --address auto --storage /mnt/nfs/sweeps
+  slungsim sweep sweeps/default.yaml --out out/sweep --engine ray --address auto --storage SHARED_DIR
+  slungsim certify out/sweep/best.pt --seed 1     # the winner on samples it was not ranked on
 """
 
 

@@ -68,7 +68,7 @@ def run_sweep(
         trainable = tune.with_resources(tune.with_parameters(run_trial, fixed=fixed), {"cpu": sweep.cpus_per_trial})
         space: dict[str, Any] = {"trial": tune.grid_search(list(range(sweep.trials)))}
         for k in names:  # resolved from the trial index: shown by Tune, read by the trial
-            space[k] = tune.sample_from(lambda s, k=k: settings[s.config["trial"]][k])
+            space[k] = tune.sample_from(lambda config, k=k: settings[config["trial"]][k])
         tuner = tune.Tuner(
             trainable,
             param_space=space,
