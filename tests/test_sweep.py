@@ -179,10 +179,12 @@ def test_rank_puts_certified_trials_first_by_envelope_then_training_p1():
     stopped = results.row(0, {"lr": 1e-3}, 4, {"epoch": 1, METRIC: 0.9, "time_total_s": 1.0}, None)
     failed = results.row(5, {"lr": 1e-3}, 4, None, "TrainError: epoch 1, step 3: non-finite loss")
     stopped_worse = results.row(6, {"lr": 1e-3}, 4, {"epoch": 2, METRIC: 0.1}, None)
-    rows = [stopped, _certified(1, 0.80, 0.9), failed, _certified(2, 0.95, 0.5), _certified(3, 0.80, 0.99), stopped_worse]
+    never = results.row(4, {"lr": 1e-3}, 4, {}, None)
+    rows = [stopped, never, _certified(1, 0.80, 0.9), failed, _certified(2, 0.95, 0.5), _certified(3, 0.80, 0.99), stopped_worse]
     ranked = results.rank(rows)
-    assert [r["trial"] for r in ranked] == [2, 3, 1, 0, 6, 5]
-    assert [r["rank"] for r in ranked] == [1, 2, 3, 4, 5, 6]
+    assert [r["trial"] for r in ranked] == [2, 3, 1, 0, 6, 4, 5]
+    assert [r["rank"] for r in ranked] == [1, 2, 3, 4, 5, 6, 7]
+    assert never["status"] == "not run" and not never["stopped_early"]
     assert stopped["status"] == "stopped early" and stopped["stopped_early"] and stopped["epochs_run"] == 1
     assert all(stopped[c] is None for c in results.CERT_COLUMNS)
     assert failed["status"] == "error" and not failed["stopped_early"] and "non-finite" in failed["error"]

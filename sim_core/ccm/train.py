@@ -46,7 +46,7 @@ class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     arch: Literal[ARCHS] = Field("c3m-structured", description="metric architecture")
-    metric_hidden: int = Field(HIDDEN, ge=8, le=MAX_METRIC_HIDDEN, description="hidden units of the metric networks (the controller's stay 128)")
+    metric_hidden: int = Field(HIDDEN, ge=1, le=MAX_METRIC_HIDDEN, description="hidden units of the metric networks (the controller's stay 128)")
     n_train: int = Field(786432, ge=1, le=4_194_304, description="training samples")
     n_val: int = Field(8192, ge=1, le=1_048_576, description="validation samples (model selection)")
     batch: int = Field(256, ge=1, le=65536)

@@ -2,7 +2,8 @@
 
 Trials that finished are ranked first, by held-out p1 on the envelope at certify_lambda, then
 p1 on the training distribution, then the trial index; trials stopped early or failed follow,
-by their last validation p1 (at certify_lambda). They were never certified: their
+by their last validation p1 (at certify_lambda), those without one (failed before an epoch
+ended, or never run in an interrupted sweep) last. None of these was certified: their
 certification columns are empty.
 """
 
@@ -29,7 +30,10 @@ def row(trial: int, settings: dict[str, Any], epochs: int, metrics: dict[str, An
     """One trial's row from its last reported metrics (None: it never reported)."""
     m = metrics or {}
     certified = bool(m.get("certified"))
-    status = "certified" if certified else ("error" if error else "stopped early")
+    if certified or error:
+        status = "certified" if certified else "error"
+    else:  # no error and no certification: the scheduler stopped it, unless it never reported
+        status = "stopped early" if m.get("epoch") else "not run"
     out: dict[str, Any] = {"trial": trial, **settings, "status": status, "stopped_early": status == "stopped early"}
     out["epochs_run"] = int(m.get("epoch", 0))
     out["epochs"] = epochs

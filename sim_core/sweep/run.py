@@ -29,6 +29,13 @@ def _first_line(e: BaseException | None) -> str | None:
     return (text.splitlines()[-1] if text else type(cause).__name__)[:300]
 
 
+def _storage_path(storage: str | None, out: Path) -> str:
+    """Tune's storage: a URI as given, a folder made absolute (Tune needs it so)."""
+    if storage and "://" in storage:
+        return storage
+    return str(Path(storage).resolve() if storage else (out / "tune").resolve())
+
+
 def _scheduler(sweep: spec.Sweep, max_epochs: int):
     from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
 
@@ -74,11 +81,11 @@ def run_sweep(
             param_space=space,
             tune_config=tune.TuneConfig(
                 metric=METRIC, mode="max", scheduler=_scheduler(sweep, max_epochs),
-                max_concurrent_trials=sweep.max_concurrent, reuse_actors=False,
+                max_concurrent_trials=sweep.max_concurrent,
             ),
             run_config=tune.RunConfig(
                 name=sweep.name,
-                storage_path=storage or str((out / "tune").resolve()),
+                storage_path=_storage_path(storage, out),
                 verbose=1 if progress else 0,
             ),
         )
