@@ -26,19 +26,20 @@ from sim_core import dynamics, wind
 from sim_core.params import DisturbanceParams, DragParams, NoiseParams, PhysicalParams
 from sim_core.state import N_DIST, payload_vel
 
-Vec3 = tuple[float, float, float]
 TARGETS = ("payload", "drone1", "drone2", "drone3", "all")
 Target = Literal["payload", "drone1", "drone2", "drone3", "all"]
 _TARGET_ROWS = {"payload": [0], "drone1": [1], "drone2": [2], "drone3": [3], "all": [0, 1, 2, 3]}
 _Speed = Annotated[float, Field(ge=-100, le=100)]
 _Force = Annotated[float, Field(ge=-1e4, le=1e4)]
 _Sigma = Annotated[float, Field(ge=0, le=20)]
+_Component = Annotated[float, Field(ge=-1e3, le=1e3)]
 
 
 class _Kind(BaseModel):
     """One disturbance item: when it acts, and what it contributes (none by default)."""
 
-    model_config = ConfigDict(extra="forbid")
+    # finite and bounded: the items come from documents and requests
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     start_t: float = Field(0.0, ge=0, le=1e7, description="sim time it starts [s]")
 
@@ -87,7 +88,7 @@ class _Timed(_Kind):
 class ForceDisturbance(_Timed):
     kind: Literal["force"] = "force"
     target: Target = "payload"
-    force: Vec3 = Field(description="force on each targeted body [N]")
+    force: tuple[_Force, _Force, _Force] = Field(description="force on each targeted body [N]")
 
     def body_force(self, t, x, v_bodies, gen):
         f = self.envelope(t) * torch.tensor(self.force, dtype=x.dtype)
@@ -99,7 +100,7 @@ class ForceDisturbance(_Timed):
 
 class WindDisturbance(_Timed):
     kind: Literal["wind"] = "wind"
-    wind_velocity: Vec3 = Field(description="air velocity in the inertial frame [m/s]")
+    wind_velocity: tuple[_Speed, _Speed, _Speed] = Field(description="air velocity in the inertial frame [m/s]")
 
     def air_velocity(self, t, x, gen):
         return self.envelope(t) * torch.tensor(self.wind_velocity, dtype=x.dtype)
@@ -209,7 +210,7 @@ class GustDisturbance(_Kind):
 
     kind: Literal["gust"] = "gust"
     amplitude: float = Field(ge=-50, le=50, description="peak air speed [m/s]")
-    direction: Vec3 = Field((1.0, 0.0, 0.0), description="direction of the gust (normalised) in the inertial frame")
+    direction: tuple[_Component, _Component, _Component] = Field((1.0, 0.0, 0.0), description="direction of the gust (normalised) in the inertial frame")
     rise_s: float | None = Field(None, gt=0, le=600, description="time from start to peak [s]")
     length_m: float | None = Field(None, gt=0, le=1e4, description="gust length d_m (start to peak) [m]")
     speed: float | None = Field(None, gt=0, le=100, description="speed the gust passes at, with length_m [m/s]")

@@ -28,8 +28,10 @@ from sim_core.reference import TRAJECTORIES, ReferenceStream
 from sim_core.state import N_STATE
 
 _Name = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
-_State = Annotated[tuple[float, ...], Field(min_length=N_STATE, max_length=N_STATE)]
+STATE_MAX = 100.0  # per state component; the domain check refuses anything unphysical
+_State = Annotated[tuple[Annotated[float, Field(ge=-STATE_MAX, le=STATE_MAX)], ...], Field(min_length=N_STATE, max_length=N_STATE)]
 MAX_DURATION_S = 3600.0
+MAX_EVENTS = 10_000
 
 
 class _Doc(BaseModel):
@@ -110,7 +112,7 @@ class Scenario(_Doc):
     reference: Literal["rk4", "flat"] = "rk4"
     initial: InitialState | None = None
     plant: PlantParams | None = None
-    events: list[Event] = Field(default_factory=list, max_length=10000)
+    events: list[Event] = Field(default_factory=list, max_length=MAX_EVENTS)
 
     @model_validator(mode="after")
     def _timeline(self):
