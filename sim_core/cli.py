@@ -278,19 +278,47 @@ def cmd_replay(args) -> int:
     np.savez_compressed(args.out, **tr, alive=traces.alive.numpy(), meta=json.dumps(meta))
     summary = summarize(tr, rate, traces.alive.numpy(), traces.reason)
     code = 0
-    if args.compare:
+    compare = args.compare or (args.recording if _holds_traces(args.recording) else None)
+    if compare:
         try:
-            x0 = np.load(args.compare, allow_pickle=False)["x"]
-        except (OSError, ValueError, KeyError) as e:
-            raise UsageError(f"--compare {args.compare}: cannot read its x ({str(e).splitlines()[0][:120]})") from None
-        if x0.shape != tr["x"].shape:
-            raise UsageError(f"--compare {args.compare}: x has shape {x0.shape}, the replay {tr['x'].shape}")
-        summary["max_abs_dx"] = float(np.nanmax(np.abs(x0 - tr["x"]))) if x0.size else 0.0
-        code = 0 if summary["max_abs_dx"] == 0 and np.array_equal(np.isnan(x0), np.isnan(tr["x"])) else 4
+            with np.load(compare, allow_pickle=False) as z:
+                x0, t0 = z["x"], z["t"] if "t" in z.files else None
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise UsageError(f"--compare {compare}: cannot read its x ({str(e).splitlines()[0][:120]})") from None
+        x = _rows_at(tr, x0, t0)
+        if x is None:
+            raise UsageError(f"--compare {compare}: x has shape {x0.shape}, the replay {tr['x'].shape}, at other times")
+        summary["compared_rows"] = len(x0)
+        summary["max_abs_dx"] = float(np.nanmax(np.abs(x0 - x))) if x0.size else 0.0
+        code = 0 if summary["max_abs_dx"] == 0 and np.array_equal(np.isnan(x0), np.isnan(x)) else 4
     if rec.code_version != (now := _code_version()):
         print(f"note: recorded with {rec.code_version}, replayed with {now}", file=sys.stderr)
     print(json.dumps(summary))
     return code
+
+
+def _holds_traces(path: str) -> bool:
+    """A recording npz that carries its run's traces (the live service's download does)."""
+    if not path.lower().endswith(".npz"):
+        return False
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return "x" in z.files
+    except (OSError, ValueError, TypeError):  # TypeError: an .npy, not an archive
+        return False
+
+
+def _rows_at(tr: dict, x0: np.ndarray, t0: np.ndarray | None) -> np.ndarray | None:
+    """The replay's x at the compared run's rows: all of them, or (a live ring keeps only the
+    last minutes) the rows at the times t0; None where they do not line up."""
+    if x0.shape == tr["x"].shape:
+        return tr["x"]
+    if t0 is None or t0.shape != x0.shape[:1] or x0.shape[1:] != tr["x"].shape[1:]:
+        return None
+    at = np.minimum(np.searchsorted(tr["t"], t0), len(tr["t"]) - 1)
+    if not len(tr["t"]) or not np.array_equal(tr["t"][at], t0):
+        return None
+    return tr["x"][at]
 
 
 def _code_version() -> str:
@@ -414,12 +442,16 @@ def add_parsers(sub) -> None:
     rp = sub.add_parser(
         "replay",
         help="fly a recording again, bit for bit",
-        description="Fly a recording (slungsim simulate --scenario FILE --record REC) again headless; write traces.npz and print a JSON summary. Refused unless the models folder holds every checkpoint it flew, by sha256.",
+        description="Fly a recording (slungsim simulate --scenario FILE --record REC, or the npz a live service gives at GET /recording) again headless; write traces.npz and print a JSON summary. Refused unless the models folder holds every checkpoint it flew, by sha256.",
     )
-    rp.add_argument("recording", metavar="RECORDING.json")
+    rp.add_argument("recording", metavar="RECORDING.json|.npz", help="a recording, or the npz of a live run (GET /recording) holding one and its traces")
     add_models_dir_arg(rp)
     rp.add_argument("--out", required=True, metavar="traces.npz")
-    rp.add_argument("--compare", metavar="ORIGINAL.npz", help="report max |dx| against the original run's traces (exit 4 unless 0)")
+    rp.add_argument(
+        "--compare",
+        metavar="ORIGINAL.npz",
+        help="report max |dx| against the original run's traces (exit 4 unless 0); default: the recording's own traces when it is an npz holding them",
+    )
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
     rp.set_defaults(func=cmd_replay)
 

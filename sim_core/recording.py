@@ -3,17 +3,21 @@ preset, the sha256 of every checkpoint it flew, the code version, and every comm
 index of the step it took effect before. ``replay`` flies it again, bit for bit.
 
 Commands are scenario events (``sim_core.scenario.Event``); a live service records what it
-applied through ``apply_event`` the same way (``Recorder``).
+applied through ``apply_event`` the same way (``Recorder``). A recording is a JSON file, or an
+npz holding it beside the run's traces (``to_npz``), which ``slungsim replay`` compares with.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import subprocess
+import zipfile
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
 from pydantic import Field, ValidationError, model_validator
 
 from sim_core import assets
@@ -30,6 +34,7 @@ from sim_core.scenario import (
 )
 
 FORMAT = "slungsim-recording"
+NPZ_KEY = "recording"  # the recording's JSON inside an npz of traces
 _SHA = Field(pattern=r"^[0-9a-f]{64}$")
 
 
@@ -124,11 +129,33 @@ def record_scenario(sc: Scenario, *, duration: float | None = None, models_dir=N
     return tr, log, rec.recording(n)
 
 
+def to_npz(rec: Recording, traces: dict[str, np.ndarray]) -> bytes:
+    """One file of a run: the traces.npz arrays (t (N,), x (N, 18), ...) and the recording's
+    JSON under ``recording``. ``load_recording`` and ``slungsim replay`` read it."""
+    buf = io.BytesIO()
+    np.savez(buf, **traces, **{NPZ_KEY: np.array(rec.model_dump_json())})
+    return buf.getvalue()
+
+
+def _npz_text(path: Path) -> str:
+    try:
+        z = np.load(path, allow_pickle=False)
+    except OSError as e:
+        raise ScenarioError(f"recording {str(path)!r}: {e.strerror or e}") from None
+    except (ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise ScenarioError(f"{path}: not a readable npz ({str(e).splitlines()[0][:120]})") from None
+    if not isinstance(z, np.lib.npyio.NpzFile) or NPZ_KEY not in z.files:
+        raise ScenarioError(f"{path}: an npz without a recording (no {NPZ_KEY!r} array)")
+    with z:
+        return str(z[NPZ_KEY])
+
+
 def load_recording(path: str | os.PathLike) -> Recording:
-    """Read a recording (JSON); ScenarioError (one line) if it is unreadable or invalid."""
+    """Read a recording: JSON, or the npz of ``to_npz``; ScenarioError (one line) if it is
+    unreadable or invalid."""
     path = Path(path)
     try:
-        doc = json.loads(path.read_text())
+        doc = json.loads(_npz_text(path) if path.suffix.lower() == ".npz" else path.read_text())
     except OSError as e:
         raise ScenarioError(f"recording {str(path)!r}: {e.strerror or e}") from None
     except json.JSONDecodeError as e:

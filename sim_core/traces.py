@@ -76,6 +76,17 @@ class Traces:
             out[k] = self.data[k][idx]
         return out
 
+    def rows(self, start: int, stop: int, signals: list[str] | None = None) -> tuple[int, dict[str, np.ndarray]]:
+        """Rows by their index since the first append, start <= k < stop, of those still held (a
+        ring keeps the last ``capacity``): (index of the first row returned, arrays as ``arrays``
+        gives them). Small ranges let a reader copy a live ring in pieces between two appends."""
+        first = max(start, self.count - self.capacity, 0)
+        idx = (np.arange(first, max(first, min(stop, self.count))) % self.capacity).astype(np.int64)
+        out = {"t": self.t[idx]}
+        for k in signals or list(SIGNALS):
+            out[k] = self.data[k][idx]
+        return first, out
+
     def plot(self, path=None, *, label: str = "run", title: str = ""):
         """The paper-style figure (path, error, UDE errors) of the first scenario; written to
         ``path`` when given, else returned as a matplotlib Figure (for a notebook)."""

@@ -10,7 +10,7 @@ import shutil
 import numpy as np
 import pytest
 
-from sim_core.recording import Recording, load_recording, record_scenario, replay
+from sim_core.recording import Recording, load_recording, record_scenario, replay, to_npz
 from sim_core.scenario import ScenarioError, parse_scenario
 
 from conftest import REPO
@@ -98,3 +98,26 @@ def test_cli_record_and_replay(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["max_abs_dx"] == 0.0
     assert main(["simulate", "--record", str(rec), "--quiet", "--out", str(out)]) == 2
     assert "--record needs --scenario" in capsys.readouterr().err
+
+
+def test_an_npz_holding_the_traces_replays_against_them(recorded, tmp_path, capsys):
+    """The live service's download: the recording inside the run's traces, of which a ring may
+    hold only the last rows; the replay compares itself with the rows there are."""
+    from slungsim.cli import main
+
+    d, rec, _ = recorded
+    tail = {k: v[30:] for k, v in d.items()}
+    path = tmp_path / "run.npz"
+    path.write_bytes(to_npz(rec, tail))
+    assert load_recording(path) == rec
+    assert main(["replay", str(path), "--quiet", "--out", str(tmp_path / "again.npz")]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["max_abs_dx"] == 0.0 and summary["compared_rows"] == 50
+    tail["x"][5, 0] += 1e-9
+    path.write_bytes(to_npz(rec, tail))
+    assert main(["replay", str(path), "--quiet", "--out", str(tmp_path / "again.npz")]) == 4
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["max_abs_dx"] > 0
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, x=np.zeros(3))
+    with pytest.raises(ScenarioError, match=r"bad.npz: an npz without a recording"):
+        load_recording(bad)
