@@ -267,7 +267,7 @@ def cmd_replay(args) -> int:
     try:
         rec = load_recording(args.recording)
         t0 = time.perf_counter()
-        traces, log = replay(rec, models_dir=args.models_dir, progress=not args.quiet)
+        traces, log = replay(rec, models_dir=args.models_dir, progress=not args.quiet, compile=args.compile)
     except (ScenarioError, FileNotFoundError, NotADirectoryError) as e:
         raise UsageError(str(e)) from None
     rate = traces.count / (time.perf_counter() - t0)
@@ -451,6 +451,12 @@ def add_parsers(sub) -> None:
         "--compare",
         metavar="ORIGINAL.npz",
         help="report max |dx| against the original run's traces (exit 4 unless 0); default: the recording's own traces when it is an npz holding them",
+    )
+    rp.add_argument(
+        "--compile",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="fly the torch.compile'd step (a build of about half a minute) or the eager one; default: the kind that flew the recording, as bit for bit needs",
     )
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
     rp.set_defaults(func=cmd_replay)

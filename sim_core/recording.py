@@ -60,6 +60,9 @@ class Recording(_Doc):
         description="checkpoint names the run used ('' the default) -> the file and its sha256"
     )
     commands: list[Command] = Field(default_factory=list, max_length=10**6)
+    compiled: bool = Field(
+        False, description="flown by the torch.compile'd step; a replay flies the same kind, as the two differ in the last bits"
+    )
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -186,15 +189,16 @@ def check_checkpoints(rec: Recording, models_dir=None) -> None:
             )
 
 
-def replay(rec: Recording, *, models_dir=None, progress: bool = False):
+def replay(rec: Recording, *, models_dir=None, progress: bool = False, compile: bool | None = None):
     """Fly a recording again headless: (Traces, [LoggedEvent]). The recording's commands apply
-    at their steps (its scenario's own events are among them, and are not applied twice)."""
+    at their steps (its scenario's own events are among them, and are not applied twice).
+    ``compile``: the step kind (None: the one that flew the recording)."""
     check_checkpoints(rec, models_dir)
     sc = rec.scenario
     # names resolve to the recorded files, so that a default that changed since cannot slip in
     files = {k: v.file for k, v in rec.checkpoints.items()}
     flown = sc.model_copy(update={"checkpoint": files[""] if sc.checkpoint is None else files[sc.checkpoint], "events": []})
-    loop, ctx = build_loop(flown, models_dir=models_dir)
+    loop, ctx = build_loop(flown, models_dir=models_dir, compile=rec.compiled if compile is None else compile)
     for k, f in files.items():  # swaps by their recorded names, to the recorded files
         if k and k not in ctx.models:
             ctx.models[k] = ctx.model(f)
