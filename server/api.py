@@ -22,10 +22,11 @@ from starlette.formparsers import MultiPartException, MultiPartParser
 from starlette.routing import Match
 
 from sim_core.ccm.checkpoint import MAX_CHECKPOINT_BYTES, CheckpointError
-from sim_core.disturbance import ForceDisturbance, WindDisturbance
+from sim_core.recording import to_npz
 from sim_core.traces import SIGNALS
 
 from server import checkpoints as ckpt
+from server import scenarios
 from server.encode import TraceBodies
 from server.runner import Conflict, LoopNotRunning, Published, Runner, RunStatus
 from server.schemas import (
@@ -43,6 +44,8 @@ from server.schemas import (
     Forces,
     Health,
     ResetRequest,
+    ScenarioEntry,
+    ScenarioList,
     SpeedRequest,
     StateResponse,
     TwinEnded,
@@ -55,6 +58,7 @@ from server.schemas import (
 
 DEFAULT_SIGNALS = ("payload_error", "ude_T_err", "ude_perp_err")
 _JSON_BODY_MAX = 64 * 1024
+_SCENARIO_BODY_MAX = 8 * 1024 * 1024  # a recording of the most commands a run keeps, its timeline twice
 _INLINE_ROWS = 1_000
 _MULTIPART_OVERHEAD = 64 * 1024
 
@@ -71,6 +75,22 @@ _CHECKPOINT_BODY = {
             }
         },
     },
+}
+# POST /scenario reads its body itself (strict JSON, three forms): its schema, and the models the
+# schema refers to, go into the published components.
+_SCENARIO_SCHEMA = scenarios.BODY.json_schema(ref_template="#/components/schemas/{model}")
+_SCENARIO_DEFS = _SCENARIO_SCHEMA.pop("$defs")
+_SCENARIO_REQUEST = {"required": True, "content": {"application/json": {"schema": _SCENARIO_SCHEMA}}}
+_RECORDING_RESPONSES: dict[int | str, dict[str, Any]] = {
+    200: {
+        "description": "format=npz: the traces.npz arrays of the run and its recording (JSON) under 'recording';"
+        " format=json: the recording alone. `slungsim replay FILE` flies either",
+        "content": {
+            "application/octet-stream": {"schema": {"type": "string", "format": "binary"}},
+            "application/json": {"schema": {"$ref": "#/components/schemas/Recording"}},
+        },
+    },
+    409: {"model": Error, "description": "the run is past what a recording keeps (an hour, 10,000 commands): reset"},
 }
 # The signals parameter as a pattern, so the schema says which strings are valid.
 _SIGNAL_NAME = "|".join(SIGNALS)
@@ -149,10 +169,13 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
 
     @app.post("/reset", response_model=RunStatus)
     def reset(req: ResetRequest | None = None) -> RunStatus:
-        """Start over at t = 0. An x0 outside the model's domain, or with the cables in one plane
-        (the force allocation is singular there), is refused with 422 and the run is left alone."""
+        """Start over at t = 0, a new run and a new recording. An x0 outside the plant's domain,
+        or with the cables in one plane (the force allocation is singular there), is refused with
+        422 and the run is left alone. Another plant builds a loop of its own and ends the twin."""
         req = req or ResetRequest()
-        command(runner.reset, trajectory=req.trajectory, seed=req.seed, x0=req.x0, loc=("body", "x0"))
+        plant = "keep" if req.plant is None else req.plant.params()
+        loc = ("body", "x0") if req.x0 is not None or req.plant is None else ("body", "plant")
+        command(runner.reset, trajectory=req.trajectory, seed=req.seed, x0=req.x0, plant=plant, loc=loc)
         return runner.latest.status
 
     @app.post("/speed", response_model=RunStatus)
@@ -168,7 +191,10 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
 
     @app.post("/disturbance", response_model=DisturbanceAdded)
     def add_disturbance(req: DisturbanceRequest) -> DisturbanceAdded:
-        item_id = command(runner.add_disturbance, req.build)
+        """A push (``force``), a wind (``wind_velocity``), extra noise (``noise``), or any of
+        sim_core's kinds by ``kind``: force, wind, noise, dryden (turbulence), gust (1-cosine),
+        constant, with the kind's own fields; its start_t counts from now."""
+        item_id = command(runner.add_disturbance, req.item())
         return DisturbanceAdded(id=item_id, active=active_disturbances(runner.latest))
 
     @app.get("/disturbance", response_model=DisturbanceList)
@@ -283,11 +309,85 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
         await run_in_threadpool(command, runner.set_model, model, info)
         return CheckpointLoaded(active=info)
 
+    @app.get("/scenarios", response_model=ScenarioList)
+    def list_scenarios() -> ScenarioList:
+        """The shipped scenarios; POST /scenario {"name": ...} flies one."""
+        return ScenarioList(
+            scenarios=[
+                ScenarioEntry(
+                    name=name, title=sc.name, description=sc.description, trajectory=sc.trajectory,
+                    duration=sc.duration, events=len(sc.events),
+                )
+                for name, sc in scenarios.shipped().items()
+            ]
+        )
+
+    @app.post(
+        "/scenario",
+        response_model=RunStatus,
+        openapi_extra={"requestBody": _SCENARIO_REQUEST},
+        responses={
+            404: {"model": Error, "description": "a shipped name or a checkpoint the service does not have (for a recording: with the sha256 it needs)"},
+            413: {"model": Error, "description": "over the size limit"},
+            415: {"model": Error, "description": "not JSON"},
+            422: {**_INVALID, "description": "the document is wrong at the named field (past the duration, out of range, an unknown kind...)"},
+        },
+    )
+    async def fly_scenario(request: Request) -> RunStatus:
+        """Reset and fly a scenario in real time: a scenario document (the format of
+        ``scenarios/*.yaml``, as JSON), ``{"name": "<shipped name>"}``, or a recording (GET
+        /recording?format=json). Its events apply at their steps in the sim thread; at the end of
+        its duration the run pauses, and /state says so under ``scenario``. A preset, plant or
+        reference other than the flown one builds a loop of its own and ends the twin."""
+        if request.headers.get("content-type", "").split(";")[0].strip().lower() != "application/json":
+            raise HTTPException(415, "send the scenario as application/json")
+        body = await read_capped(request, _SCENARIO_BODY_MAX)
+        try:
+            doc = scenarios.parse(body)
+        except ValidationError as e:
+            errors = e.errors(include_url=False, include_context=False, include_input=False)
+            for err in errors:
+                loc = tuple(err["loc"])
+                err["loc"] = ("body", *(loc[1:] if loc[:1] and loc[0] in scenarios.TAGS else loc))
+            raise RequestValidationError(errors) from None
+        plan = await run_in_threadpool(planning, scenarios.plan, doc, runner, models_dir)
+        await run_in_threadpool(command, runner.start_run, plan, loc=("body", "initial"))
+        return runner.latest.status
+
+    @app.get("/recording", response_class=Response, responses={**_RECORDING_RESPONSES, 503: _NOT_RUNNING})
+    def recording(
+        format: Literal["npz", "json"] = Query("npz", description="npz: the recording and the traces; json: the recording alone"),
+    ) -> Response:
+        """The current run (since the last reset or scenario) as one file that ``slungsim replay
+        FILE`` flies again headless, bit for bit: the seed, preset, start, plant, the sha256 of
+        every checkpoint flown, the code version and every command with the step it took effect
+        before; with format=npz also the run's traces (the last 10 minutes the ring holds), which
+        the replay compares itself with."""
+        rec, traces = command(runner.recording)
+        if rec.stopped:
+            raise HTTPException(409, f"no recording of this run: {rec.stopped}; POST /reset starts a new one")
+        doc = rec.recording()
+        if format == "json":
+            body, media, name = doc.model_dump_json().encode(), "application/json", "recording.json"
+        else:
+            body, media, name = to_npz(doc, traces), "application/octet-stream", "recording.npz"
+        return Response(body, media_type=media, headers={"content-disposition": f'attachment; filename="{name}"'})
+
     for route in app.routes:
         if isinstance(route, APIRoute) and route.methods & {"POST", "DELETE"}:
             route.responses.setdefault(503, _NOT_RUNNING)
-            if route.body_field is not None or route.path == "/checkpoints/load":
+            if route.body_field is not None or route.path in ("/checkpoints/load", "/scenario"):
                 route.responses.setdefault(400, _BAD_BODY)
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            comps = FastAPI.openapi(app).setdefault("components", {}).setdefault("schemas", {})
+            for name, d in _SCENARIO_DEFS.items():
+                if comps.setdefault(name, d) != d:
+                    raise RuntimeError(f"two different schemas are named {name!r}")
+        return app.openapi_schema
+
+    app.openapi = openapi
     return app
 
 
@@ -372,9 +472,8 @@ def active_disturbances(p: Published) -> list[ActiveDisturbance]:
             ActiveDisturbance(id=None, source="preset", kind="noise", params=dist.noise.model_dump(), scale_now=float(on))
         )
     for item_id, d in p.disturbances:
-        kind = "force" if isinstance(d, ForceDisturbance) else "wind" if isinstance(d, WindDisturbance) else "noise"
-        params = d.model_dump(exclude={"kind"})
-        out.append(ActiveDisturbance(id=item_id, source="request", kind=kind, params=params, scale_now=d.envelope(t)))
+        params = d.model_dump(mode="json", exclude={"kind"})
+        out.append(ActiveDisturbance(id=item_id, source="request", kind=d.kind, params=params, scale_now=d.envelope(t)))
     return out
 
 
@@ -409,6 +508,16 @@ def loading(fn, *args, field: str | tuple[str, ...]):
     except CheckpointError as e:
         loc = ("body", *field) if isinstance(field, tuple) else ("body", field)
         raise RequestValidationError([{"type": "value_error", "loc": loc, "msg": str(e)}]) from None
+
+
+def planning(fn, *args):
+    """Run a scenario planner, turning its refusals into 404 or a 422 at the field."""
+    try:
+        return fn(*args)
+    except scenarios.PlanError as e:
+        if e.status != 422:
+            raise HTTPException(e.status, str(e)) from None
+        raise RequestValidationError([{"type": "value_error", "loc": ("body", *e.loc), "msg": str(e)}]) from None
 
 
 def parse_name(body: bytes) -> str:

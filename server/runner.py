@@ -8,6 +8,7 @@ they only read ``Runner.latest``, an immutable record replaced after each step o
 from __future__ import annotations
 
 import collections
+import itertools
 import queue
 import threading
 import time
@@ -21,10 +22,12 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from sim_core.ccm.model import CCMModel
 from sim_core.closed_loop import ClosedLoop
-from sim_core.disturbance import Disturbance
-from sim_core.params import DisturbanceParams
+from sim_core.disturbance import Disturbance, DisturbanceSet
+from sim_core.params import DisturbanceParams, PlantParams, SimParams
 from sim_core.traces import Traces
 from sim_core.twin import Lockstep, fork, prepare
+
+from server.liverun import LiveRun, RunPlan, RunRecord, plant_overrides
 
 T = TypeVar("T")
 
@@ -32,6 +35,7 @@ TRACE_CAPACITY = 60_000  # 10 min at 100 Hz
 SPEED_RANGE = (0.1, 10.0)
 RTF_WINDOW_S = 2.0
 COMMAND_TIMEOUT_S = 5.0
+COPY_ROWS = 2_000  # trace rows copied per hold of the ring's lock (about a millisecond)
 RunState = Literal["running", "paused", "out-of-domain", "failed", "stopped"]
 Run = Literal["main", "twin"]
 
@@ -66,6 +70,19 @@ class TwinInfo(BaseModel):
     attitude: bool = Field(description="attitude loop on")
 
 
+class ScenarioStatus(BaseModel):
+    """The scenario the run flies (POST /scenario): its timeline's progress."""
+
+    model_config = ConfigDict(frozen=True)
+
+    name: str
+    duration: float = Field(description="sim time it flies; the run pauses there [s]")
+    events: int = Field(description="events on its timeline")
+    applied: int = Field(description="events applied so far")
+    last: str | None = Field(description="the last event applied, in words")
+    finished: bool = Field(description="its duration is flown and the run paused there (resume flies on without a timeline)")
+
+
 class RunStatus(BaseModel):
     """What the loop is doing, for the API (its response as is) and the scene's status line."""
 
@@ -88,6 +105,10 @@ class RunStatus(BaseModel):
     preset: str
     ude_enabled: bool
     checkpoint: CheckpointInfo
+    plant: dict[str, dict[str, Any]] = Field(
+        description="the flown plant's overrides of the model, e.g. {'physical': {'m_p': 2.0}}; {} when it is the model"
+    )
+    scenario: ScenarioStatus | None = Field(description="the scenario being flown (POST /scenario), if any")
     warnings: tuple[str, ...]
 
 
@@ -98,7 +119,7 @@ class Published:
     version: int
     snapshot: dict[str, Any]
     status: RunStatus
-    disturbances: tuple[tuple[int, Disturbance], ...]  # the ones added while it flies
+    disturbances: tuple[tuple[int, Disturbance], ...]  # (API id, item) of the ones added while it flies
     base_disturbance: DisturbanceParams  # the preset's constant and noise
     run_id: int  # bumps on reset, so readers know the traces restarted
     twin: TwinInfo | None = None
@@ -152,7 +173,6 @@ class Runner:
         warnings: tuple[str, ...] = (),
     ) -> None:
         self._loop = loop
-        self._checkpoint = checkpoint
         self._trace_capacity = trace_capacity
         self._traces = Traces(trace_capacity, loop.batch)
         self._trace_lock = threading.Lock()
@@ -173,6 +193,10 @@ class Runner:
         self._twin_info: TwinInfo | None = None
         self._twin_traces: Traces | None = None
         self._twin_id = 0
+        self._api_ids = itertools.count(1)  # disturbance ids, unique over the runner's life
+        plan = RunPlan(infos={checkpoint.name: checkpoint})
+        plan.ctx.files[checkpoint.name] = (checkpoint.name, checkpoint.sha256)
+        self._live: LiveRun = self._begin(plan, checkpoint.name)
         self.latest = self._publish()
 
     # ----- lifecycle -----
@@ -239,10 +263,10 @@ class Runner:
             raise LoopNotRunning(f"the sim loop did not answer within {timeout} s") from None
 
     def set_ude(self, enabled: bool) -> bool:
-        return self.call(lambda: self._loop.set_ude(enabled) or self._loop.ude_enabled)
+        return self.call(lambda: self._live.set_ude(self._loop, enabled))
 
     def toggle_ude(self) -> bool:
-        return self.call(lambda: self._loop.set_ude(not self._loop.ude_enabled) or self._loop.ude_enabled)
+        return self.call(lambda: self._live.set_ude(self._loop, not self._loop.ude_enabled))
 
     def pause(self) -> None:
         self.call(lambda: setattr(self, "_paused", True))
@@ -266,15 +290,48 @@ class Runner:
 
         return self.call(do)
 
-    def reset(self, *, trajectory: str | None = None, seed: int | None = None, x0: list[float] | None = None) -> None:
-        """Start over at t = 0, unpaused, with the added disturbances cleared and fresh traces."""
+    def reset(
+        self,
+        *,
+        trajectory: str | None = None,
+        seed: int | None = None,
+        x0: list[float] | None = None,
+        plant: PlantParams | None | Literal["keep"] = "keep",
+    ) -> None:
+        """Start over at t = 0, unpaused, with the added disturbances cleared, the preset's noise
+        on and fresh traces; trajectory, seed, x0 and plant (None: the model itself) replace the
+        current ones. Another plant needs a loop of its own, built here (a compiled one builds
+        its step, seconds from inductor's cache) while the run flies on; it ends the twin.
+        ValueError (nothing changed) for a start outside the plant's domain."""
         x = None if x0 is None else torch.tensor(x0, dtype=torch.float64)
+        loop = None
+        if plant != "keep" and plant != self._loop.params.plant:
+            cur = self._loop
+            loop = build_loop(
+                cur.params.model_copy(update={"plant": plant}),
+                cur.model,
+                trajectory=trajectory or cur.trajectory,
+                x0=x,
+                seed=cur.seed if seed is None else seed,
+                reference_mode=cur.reference_mode,
+                compile=cur.compiled,
+            )
+        self.start_run(RunPlan(trajectory=trajectory, seed=seed, x0=x, loop=loop))
+
+    def start_run(self, plan: RunPlan) -> None:
+        """Start the run ``plan`` describes at the next step boundary (a scenario's events then
+        apply at their steps, and the run pauses at its end). ValueError: nothing changed."""
         traces = Traces(self._trace_capacity, self._loop.batch)  # allocated outside the sim thread
-        twin_traces = Traces(self._trace_capacity, self._loop.batch) if self._twin is not None else None
+        twin_traces = Traces(self._trace_capacity, self._loop.batch) if self._twin is not None and plan.loop is None else None
 
         def do() -> None:
-            self._loop.reset(trajectory=trajectory, seed=seed, x0=x)  # ValueError: nothing changed
-            self._loop.disturbances.clear()
+            key = plan.checkpoint
+            if key is None:  # the flown controller goes on, under its own name
+                info = self._live.checkpoint
+                key = info.name
+                plan.ctx.files.setdefault(key, (info.name, info.sha256))
+                plan.infos.setdefault(key, info)
+            self._live = self._begin(plan, key)
             with self._trace_lock:
                 self._traces = traces
                 if self._twin is not None:  # the twin starts over with the main run, variant kept
@@ -288,22 +345,76 @@ class Runner:
 
         self.call(do)
 
-    def add_disturbance(self, make: Callable[[float], Disturbance]) -> int:
-        """Add make(t_now): the item is built in the sim thread so it starts at the current sim time."""
-        return self.call(lambda: self._loop.disturbances.add(make(self._loop.state.t)))
+    def _begin(self, plan: RunPlan, key: str) -> LiveRun:
+        """Make ``plan`` the run (its loop reset to t = 0), flying checkpoint ``key`` of its ctx,
+        and return its record."""
+        old = self._loop
+        loop = plan.loop or old
+        loop.reset(trajectory=plan.trajectory, seed=plan.seed, x0=plan.x0)  # ValueError: nothing changed
+        ude = old.ude_enabled if plan.ude is None else plan.ude
+        # a fresh set: its item ids (which seed the turbulence streams) count from 1, as a headless run's
+        d = loop.disturbances
+        loop.disturbances = DisturbanceSet(d.base, d.physical, d.drag, seed=loop.seed)
+        loop.disturbances.noise_enabled = plan.noise
+        loop.set_ude(ude)
+        if plan.checkpoint is not None:
+            loop.set_model(plan.ctx.models[key])
+        if loop is not old:
+            self._loop = loop
+            self._clock.period = loop.params.dt / self._speed
+            if self._twin is not None:  # it forked from the loop that is gone
+                self._twin, self._twin_info = None, None
+                with self._trace_lock:
+                    self._twin_traces = None
+                self._twin_id += 1
+        live = LiveRun(
+            loop, plan.ctx, plan.infos, key, self._api_ids,
+            timeline=[ie for ie in plan.timeline if plan.steps is None or ie[0] < plan.steps],
+            steps=plan.steps, name=plan.name, description=plan.description,
+        )
+        self._plant = plant_overrides(loop)
+        self._scenario = None if plan.steps is None else self._scenario_status(live)
+        return live
+
+    def _scenario_status(self, live: LiveRun) -> ScenarioStatus:
+        return ScenarioStatus(
+            name=live.header.name, duration=live.end_step * live.dt, events=len(live.timeline),
+            applied=live.applied, last=live.last, finished=live.finished,
+        )
+
+    def add_disturbance(self, item: Disturbance) -> int:
+        """Add ``item`` (its start_t counts from the step it lands before); its id."""
+        return self.call(lambda: self._live.add(self._loop, item))
 
     def remove_disturbance(self, item_id: int) -> bool:
-        return self.call(lambda: self._loop.disturbances.remove(item_id))
+        return self.call(lambda: self._live.remove(self._loop, item_id))
 
     def clear_disturbances(self) -> None:
-        self.call(self._loop.disturbances.clear)
+        self.call(lambda: self._live.clear(self._loop))
 
     def set_model(self, model: CCMModel, info: CheckpointInfo) -> None:
-        def do() -> None:
-            self._loop.set_model(model)
-            self._checkpoint = info
+        self.call(lambda: self._live.swap(self._loop, model, info))
 
-        self.call(do)
+    @property
+    def loop(self) -> ClosedLoop:
+        """The flown loop, to read its setup (params, reference_mode, compiled, model) when
+        preparing a run; only the sim thread changes it."""
+        return self._loop
+
+    def recording(self) -> tuple[RunRecord, dict[str, np.ndarray]]:
+        """The run's record and its traces (scenario 0: t (N,), each signal (N, *shape)), both up
+        to the same step. The rows are copied a few at a time, so the sim thread never waits
+        long for the ring; a ring that dropped the oldest rows gives the ones it holds."""
+        rec, store = self.call(lambda: (self._live.record(self._loop.state.i), self._traces))
+        parts, k = [], 0
+        while k < rec.steps:
+            with self._trace_lock:
+                first, rows = store.rows(k, min(k + COPY_ROWS, rec.steps))
+            parts.append(rows)
+            k = first + len(rows["t"]) if len(rows["t"]) else rec.steps
+        empty = store.rows(0, 0)[1]
+        out = {name: np.concatenate([p[name] for p in parts]) for name in empty} if parts else empty
+        return rec, {k: v if k == "t" else v[:, 0] for k, v in out.items()}
 
     def fork_twin(
         self,
@@ -338,7 +449,7 @@ class Runner:
             self._twin_info = TwinInfo(
                 variant=variant,
                 forked_at_t=self._loop.state.t,
-                checkpoint=info or self._checkpoint,
+                checkpoint=info or self._live.checkpoint,
                 ude_enabled=twin.ude_enabled,
                 attitude=twin.params.attitude.enabled,
             )
@@ -393,7 +504,11 @@ class Runner:
     def _step(self, due: float) -> None:
         t0 = time.perf_counter()
         twin_rec = None
+        live = self._live
         try:
+            if live.next_step is not None and live.next_step <= self._loop.state.i:
+                live.apply_due(self._loop)
+                self._scenario = self._scenario_status(live)
             if self._twin is not None:
                 rec, twin_rec = self._twin.step()
             else:
@@ -419,6 +534,11 @@ class Runner:
             c.samples.popleft()
         if not bool(self._loop.state.alive[0]):
             self._paused = True  # keep serving; reset recovers
+        i = self._loop.state.i
+        if live.end_step is not None and not live.finished and i >= live.end_step:
+            live.finished, self._paused = True, True
+            self._scenario = self._scenario_status(live)
+        live.check_length(i)
         self.latest = self._publish()
 
     def _wait_command(self, timeout: float) -> None:
@@ -452,6 +572,10 @@ class Runner:
             warnings.append(f"left the domain: {s.reason[0]}; paused, reset to recover")
         if self._failure:
             warnings.append(f"{self._failure}; paused, reset to recover")
+        if self._scenario is not None and self._scenario.finished:
+            warnings.append(f"scenario {self._scenario.name!r} ended at t = {self._scenario.duration:g} s; resume flies on without its timeline")
+        if self._live.stopped:
+            warnings.append(f"no recording of this run: {self._live.stopped}; a reset starts a new one")
         if running and self._clock.window() > 0.9 * RTF_WINDOW_S and rtf < 0.99 * self._speed:
             warnings.append(
                 f"behind real time: {rtf:.2f}x of the requested {self._speed:g}x"
@@ -473,7 +597,9 @@ class Runner:
             seed=loop.seed,
             preset=loop.params.preset,
             ude_enabled=loop.ude_enabled,
-            checkpoint=self._checkpoint,
+            checkpoint=self._live.checkpoint,
+            plant=self._plant,
+            scenario=self._scenario,
             reason=self._failure or s.reason[0],
             warnings=tuple(warnings),
         )
@@ -482,13 +608,26 @@ class Runner:
             version=self._version,
             snapshot=loop.snapshot(0),
             status=status,
-            disturbances=tuple(loop.disturbances.items.items()),
+            disturbances=self._live.active(loop),
             base_disturbance=loop.disturbances.base,
             run_id=self._run_id,
             twin=self._twin_info,
             twin_snapshot=None if self._twin is None else self._twin.twin.snapshot(0),
             twin_id=self._twin_id,
         )
+
+
+def build_loop(
+    params: SimParams, model: CCMModel, *, trajectory: str, x0: torch.Tensor | None, seed: int, reference_mode: str, compile: bool
+) -> ClosedLoop:
+    """A loop for a new run, built outside the sim thread; a compiled one builds its step now (a
+    first step, then back to t = 0), not in a real-time period. ValueError for a start outside
+    the plant's domain."""
+    loop = ClosedLoop(params, model, trajectory=trajectory, x0=x0, seed=seed, reference_mode=reference_mode, compile=compile)
+    if compile:
+        loop.step()
+        loop.reset(x0=x0)
+    return loop
 
 
 def _check_speed(speed: float) -> float:
@@ -498,4 +637,6 @@ def _check_speed(speed: float) -> float:
     return float(speed)
 
 
-__all__ = ["CheckpointInfo", "Conflict", "LoopNotRunning", "Published", "Run", "RunStatus", "Runner", "TwinInfo"]
+__all__ = [
+    "CheckpointInfo", "Conflict", "LoopNotRunning", "Published", "Run", "RunStatus", "Runner", "ScenarioStatus", "TwinInfo", "build_loop",
+]

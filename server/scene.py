@@ -16,10 +16,11 @@ from viser import uplot
 
 from sim_core.assets import web_assets_dir
 from sim_core.ccm.checkpoint import CheckpointError
-from sim_core.disturbance import WindDisturbance
+from sim_core.disturbance import DrydenTurbulence, WindDisturbance
 from sim_core.reference import OMEGA, TRAJECTORIES, payload_path
 
 from server import checkpoints as ckpt
+from server import scenarios
 from server.runner import Conflict, LoopNotRunning, Published, Runner
 
 ASSETS = web_assets_dir()
@@ -31,6 +32,7 @@ CHART_POINTS = 300
 GUI_EVERY_S = 0.25  # status line, charts and control sync
 GUST_MS = 8.0
 GUST_S = (2.0, 0.5)  # duration, ramp
+TURBULENCE_W20_MAX = 23.0  # the handbook's severe W_20 [m/s] (light 7.7, moderate 15)
 DRONE_COLORS = ((230, 80, 60), (60, 170, 90), (70, 110, 230))
 TWIN_COLOR = (40, 190, 220)  # cyan: payload, trail, rotors and cables of the twin
 TWIN_HEX = "#1ab"
@@ -264,6 +266,7 @@ class Scene:
             )
             self.fork_ckpt_btn = gui.add_button("fork twin: other checkpoint", hint="a twin flying the checkpoint above")
             self.end_twin_btn = gui.add_button("end twin")
+        self._build_scenario_gui()
         self.charts_folder = gui.add_folder("Charts")
         self.err_chart = self.ude_chart = None
         self._make_charts(twin=False)
@@ -310,6 +313,7 @@ class Scene:
         on(self.fork_ude_btn, lambda: r.fork_twin(ude_enabled=False), click=True)
         on(self.fork_ckpt_btn, self._fork_checkpoint, click=True)
         on(self.end_twin_btn, r.end_twin, click=True)
+        self._wire_scenario(on)
 
     def _fork_checkpoint(self) -> None:
         try:
@@ -330,12 +334,12 @@ class Scene:
         speed = float(self.wind_speed.value)
         if speed > 0:
             wind = self._wind_vector(speed)
-            self._wind_id = self.runner.add_disturbance(lambda t: WindDisturbance(wind_velocity=wind, start_t=t, ramp_s=1.0))
+            self._wind_id = self.runner.add_disturbance(WindDisturbance(wind_velocity=wind, ramp_s=1.0))
 
     def _gust(self) -> None:
         wind = self._wind_vector(GUST_MS)
         dur, ramp = GUST_S
-        self.runner.add_disturbance(lambda t: WindDisturbance(wind_velocity=wind, start_t=t, duration_s=dur, ramp_s=ramp))
+        self.runner.add_disturbance(WindDisturbance(wind_velocity=wind, duration_s=dur, ramp_s=ramp))
 
     def _load_checkpoint(self) -> None:
         try:
@@ -343,6 +347,47 @@ class Scene:
         except CheckpointError as e:
             raise ValueError(str(e)) from None
         self.runner.set_model(model, info)
+
+    # ----- scenarios and turbulence: the "Scenario" folder, its controls and their sync -----
+
+    def _build_scenario_gui(self) -> None:
+        gui = self.server.gui
+        names = list(scenarios.shipped()) or ["(none shipped)"]
+        self._turbulence_id: int | None = None
+        with gui.add_folder("Scenario"):
+            self.scenario_pick = gui.add_dropdown("Scenario", names, initial_value=names[0], hint="the shipped scenarios (scenarios/)")
+            self.fly_btn = gui.add_button("fly scenario", hint="start over and fly its timeline in real time; it pauses at its end")
+            self.turbulence = gui.add_slider(
+                "Turbulence W20 [m/s]", min=0.0, max=TURBULENCE_W20_MAX, step=0.5, initial_value=0.0,
+                hint="Dryden turbulence from the wind speed at 20 ft: 7.7 light, 15 moderate, 23 severe",
+            )
+
+    def _wire_scenario(self, on) -> None:
+        on(self.fly_btn, self._fly_scenario, click=True)
+        on(self.turbulence, self._set_turbulence)
+
+    def _fly_scenario(self) -> None:
+        # a PlanError is a ValueError: the client sees its reason
+        self.runner.start_run(scenarios.plan(scenarios.ShippedName(name=self.scenario_pick.value), self.runner, self.models_dir))
+
+    def _set_turbulence(self) -> None:
+        """Replace the panel's turbulence by one of the slider's intensity (none at 0)."""
+        if self._turbulence_id is not None:
+            self.runner.remove_disturbance(self._turbulence_id)
+            self._turbulence_id = None
+        w20 = float(self.turbulence.value)
+        if w20 > 0:
+            # no mean wind of its own (the wind slider sets that); the air passes the vehicles at
+            # about W_20, which sets the filters' time scales L / V
+            item = DrydenTurbulence(wind_speed_20ft=w20, airspeed=max(w20, 1.0))
+            self._turbulence_id = self.runner.add_disturbance(item)
+
+    def _sync_scenario(self, p: Published) -> None:
+        if self._turbulence_id is not None and all(i != self._turbulence_id for i, _ in p.disturbances):
+            self._turbulence_id = None  # cleared elsewhere (API, reset, a scenario)
+            self.turbulence.value = 0.0
+
+    # ----- end of the "Scenario" folder -----
 
     def _checkpoint_names(self) -> list[str]:
         return [c["name"] for c in ckpt.list_checkpoints(self.models_dir)] or [ckpt.FALLBACK_NAME]
@@ -365,6 +410,7 @@ class Scene:
         if self._wind_id is not None and all(i != self._wind_id for i, _ in p.disturbances):
             self._wind_id = None  # cleared elsewhere (API, reset)
             self.wind_speed.value = 0.0
+        self._sync_scenario(p)
         self._sync("legend", (p.twin, st.checkpoint.name, st.ude_enabled), lambda v: setattr(self.legend_md, "content", legend_markdown(p)))
         if (p.twin is not None) != self._charts_twin:
             self._make_charts(twin=p.twin is not None)
@@ -414,6 +460,9 @@ def status_markdown(p: Published) -> str:
         f"checkpoint `{st.checkpoint.name}` · UDE **{'on' if st.ude_enabled else 'off'}**"
         f" · {st.preset} · {st.trajectory}",
     ]
+    if st.scenario is not None:
+        sc = st.scenario
+        lines.append(f"scenario `{sc.name}` · {sc.applied}/{sc.events} events · {'ended' if sc.finished else f'{sc.duration:g} s'}")
     lines += [f"⚠ {w}" for w in st.warnings]
     return "  \n".join(lines)
 

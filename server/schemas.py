@@ -1,5 +1,6 @@
 """Request and response models of the REST API. Every number a request can set is bounded;
-the bounds of disturbance timing and noise are sim_core's own (reused, not redefined)."""
+the bounds of disturbance timing and noise, of the disturbance kinds and of the plant are
+sim_core's own (reused, not redefined)."""
 
 from __future__ import annotations
 
@@ -8,9 +9,20 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_validator, model_validator
 from pydantic.json_schema import SkipJsonSchema
 
-from sim_core.disturbance import TARGETS, ForceDisturbance, NoiseDisturbance, WindDisturbance
-from sim_core.params import NoiseParams
+from sim_core.disturbance import (
+    KINDS,
+    TARGETS,
+    ConstantDisturbance,
+    Disturbance,
+    DrydenTurbulence,
+    ForceDisturbance,
+    GustDisturbance,
+    NoiseDisturbance,
+    WindDisturbance,
+)
+from sim_core.params import DragOverrides, NoiseParams, PhysicalOverrides, PlantParams
 from sim_core.reference import TRAJECTORIES
+from sim_core.scenario import STATE_MAX
 from sim_core.state import N_STATE
 
 from server.checkpoints import check_name
@@ -18,7 +30,7 @@ from server.runner import SPEED_RANGE, CheckpointInfo, RunState, RunStatus, Twin
 
 FORCE_MAX_N = 50.0  # per component; enough to push the run out of its domain on purpose
 WIND_MAX_MS = 30.0
-X0_MAX = 100.0  # per state component; the domain check refuses anything unphysical
+X0_MAX = STATE_MAX
 SEED_MAX = 2**31 - 1
 CHECKPOINT_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 
@@ -53,8 +65,8 @@ class _Timing(_Request):
     duration_s: float | None = ForceDisturbance.model_fields["duration_s"]
     ramp_s: float = ForceDisturbance.model_fields["ramp_s"]
 
-    def _timing(self, start_t: float) -> dict:
-        return {"start_t": start_t, "duration_s": self.duration_s, "ramp_s": self.ramp_s}
+    def _timing(self) -> dict:
+        return {"duration_s": self.duration_s, "ramp_s": self.ramp_s}
 
 
 class ForceRequest(_Timing):
@@ -65,8 +77,9 @@ class ForceRequest(_Timing):
     )
     force: list[_F] = Field(min_length=3, max_length=3, description=f"[N], each component within +-{FORCE_MAX_N}")
 
-    def build(self, start_t: float) -> ForceDisturbance:
-        return ForceDisturbance(target=self.target, force=tuple(self.force), **self._timing(start_t))
+    def item(self) -> ForceDisturbance:
+        """The item, starting when it lands (its start_t counts from there)."""
+        return ForceDisturbance(target=self.target, force=tuple(self.force), **self._timing())
 
 
 class WindRequest(_Timing):
@@ -76,8 +89,8 @@ class WindRequest(_Timing):
         min_length=3, max_length=3, description=f"air velocity [m/s], each component within +-{WIND_MAX_MS}"
     )
 
-    def build(self, start_t: float) -> WindDisturbance:
-        return WindDisturbance(wind_velocity=tuple(self.wind_velocity), **self._timing(start_t))
+    def item(self) -> WindDisturbance:
+        return WindDisturbance(wind_velocity=tuple(self.wind_velocity), **self._timing())
 
 
 class ExtraNoiseRequest(_Timing):
@@ -85,31 +98,105 @@ class ExtraNoiseRequest(_Timing):
 
     noise: NoiseRequest = Field(description="kind and scale [N]")
 
-    def build(self, start_t: float) -> NoiseDisturbance:
-        return NoiseDisturbance(noise=NoiseParams(**self.noise.model_dump()), **self._timing(start_t))
+    def item(self) -> NoiseDisturbance:
+        return NoiseDisturbance(noise=NoiseParams(**self.noise.model_dump()), **self._timing())
 
 
-_KINDS = {"force": "force", "wind_velocity": "wind", "noise": "noise"}
+class _Arrays(BaseModel):
+    """A sim_core model as a request gives it: strict validation takes tuples only, and a JSON
+    body brings lists for them."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _arrays(cls, v: Any) -> Any:
+        return {k: tuple(x) if isinstance(x, list) else x for k, x in v.items()} if isinstance(v, dict) else v
+
+
+_SIM_CONFIG = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+
+class _Kind(_Arrays):
+    """A disturbance kind of sim_core as a request gives it: ``kind`` required, strict JSON types,
+    finite numbers, sim_core's fields and bounds; ``start_t`` counts from when it lands."""
+
+    def item(self) -> Disturbance:
+        """The sim_core item itself, of the kind class each request names second among its bases."""
+        return type(self).__bases__[1].model_validate(self.model_dump())
+
+
+
+class ForceKind(_Kind, ForceDisturbance):
+    model_config = _SIM_CONFIG
+    kind: Literal["force"]
+    force: tuple[_F, _F, _F] = Field(description=f"[N], each component within +-{FORCE_MAX_N}")
+
+
+class WindKind(_Kind, WindDisturbance):
+    model_config = _SIM_CONFIG
+    kind: Literal["wind"]
+    wind_velocity: tuple[_W, _W, _W] = Field(description=f"air velocity [m/s], each component within +-{WIND_MAX_MS}")
+
+
+class NoiseKind(_Kind, NoiseDisturbance):
+    model_config = _SIM_CONFIG
+    kind: Literal["noise"]
+    noise: NoiseRequest
+
+
+class DrydenKind(_Kind, DrydenTurbulence):
+    model_config = _SIM_CONFIG
+    kind: Literal["dryden"]
+
+
+class GustKind(_Kind, GustDisturbance):
+    model_config = _SIM_CONFIG
+    kind: Literal["gust"]
+
+
+class ConstantKind(_Kind, ConstantDisturbance):
+    model_config = _SIM_CONFIG
+    kind: Literal["constant"]
+
+
+_KEYS = {"force": "force", "wind_velocity": "wind", "noise": "noise"}
+_TAGS = {
+    ForceRequest: "force", WindRequest: "wind", ExtraNoiseRequest: "noise", ForceKind: "kind:force", WindKind: "kind:wind",
+    NoiseKind: "kind:noise", DrydenKind: "kind:dryden", GustKind: "kind:gust", ConstantKind: "kind:constant",
+}
 
 
 def _kind(body: Any) -> str | None:
-    """The variant a body asks for: the one kind key it holds (None: zero or several)."""
+    """The variant a body asks for: its ``kind``, else the one kind key it holds (None: zero,
+    several, or an unknown kind)."""
     if isinstance(body, BaseModel):
-        return {ForceRequest: "force", WindRequest: "wind", ExtraNoiseRequest: "noise"}.get(type(body))
-    given = [tag for key, tag in _KINDS.items() if isinstance(body, dict) and key in body]
+        return _TAGS.get(type(body))
+    if not isinstance(body, dict):
+        return None
+    if "kind" in body:
+        return f"kind:{body['kind']}" if body["kind"] in KINDS else None
+    given = [tag for key, tag in _KEYS.items() if key in body]
     return given[0] if len(given) == 1 else None
 
 
-# The published schema is a oneOf of the three, each closed (additionalProperties: false), so
-# "exactly one of force, wind_velocity, noise" is in the schema, not only in the validator.
+# The published schema is a oneOf of the variants, each closed (additionalProperties: false), so
+# "exactly one kind" is in the schema, not only in the validator.
 DisturbanceRequest = Annotated[
     Annotated[ForceRequest, Tag("force")]
     | Annotated[WindRequest, Tag("wind")]
-    | Annotated[ExtraNoiseRequest, Tag("noise")],
+    | Annotated[ExtraNoiseRequest, Tag("noise")]
+    | Annotated[ForceKind, Tag("kind:force")]
+    | Annotated[WindKind, Tag("kind:wind")]
+    | Annotated[NoiseKind, Tag("kind:noise")]
+    | Annotated[DrydenKind, Tag("kind:dryden")]
+    | Annotated[GustKind, Tag("kind:gust")]
+    | Annotated[ConstantKind, Tag("kind:constant")],
     Discriminator(
         _kind,
         custom_error_type="one_kind",
-        custom_error_message="give exactly one of force, wind_velocity, noise (target goes with force only)",
+        custom_error_message=(
+            "give exactly one of force, wind_velocity, noise (target goes with force only),"
+            f" or a kind: {', '.join(KINDS)}"
+        ),
     ),
 ]
 
@@ -122,6 +209,43 @@ class SpeedRequest(_Request):
     speed: float = Field(description="sim seconds per wall second", ge=SPEED_RANGE[0], le=SPEED_RANGE[1])
 
 
+class PhysicalRequest(_Arrays, PhysicalOverrides):
+    model_config = _SIM_CONFIG
+
+
+class DragRequest(_Arrays, DragOverrides):
+    model_config = _SIM_CONFIG
+
+
+class PlantRequest(_Request):
+    """The flown plant's overrides of the model, sim_core's ``PlantParams``: nested, e.g.
+    {"physical": {"m_p": 2.0}}, or by the dotted keys of ``--plant``, e.g. {"physical.m_p": 2.0}.
+    Unset fields keep the model's value; {} flies the model itself."""
+
+    physical: PhysicalRequest = PhysicalRequest()
+    drag: DragRequest = DragRequest()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _dotted(cls, v: Any) -> Any:
+        if not isinstance(v, dict) or not any(isinstance(k, str) and "." in k for k in v):
+            return v
+        out: dict[str, Any] = {k: dict(x) if isinstance(x, dict) else x for k, x in v.items() if "." not in k}
+        for key, value in v.items():
+            if "." in key:
+                group, _, name = key.partition(".")
+                node = out.setdefault(group, {})
+                if not isinstance(node, dict):
+                    raise ValueError(f"{group} is given both as a value and by the dotted key {key!r}")
+                node[name] = value
+        return out
+
+    def params(self) -> PlantParams | None:
+        """sim_core's PlantParams (None when nothing is overridden: the model itself)."""
+        p = PlantParams(physical=PhysicalOverrides(**self.physical.model_dump()), drag=DragOverrides(**self.drag.model_dump()))
+        return p if p.model_dump(exclude_none=True) != {"physical": {}, "drag": {}} else None
+
+
 class ResetRequest(_Request):
     trajectory: Trajectory | None = Field(None, description="default: the current one")
     seed: int | None = Field(None, ge=0, le=SEED_MAX, description="noise seed; default: the current one")
@@ -131,6 +255,7 @@ class ResetRequest(_Request):
         max_length=N_STATE,
         description="initial state (18); default: the reference's initial state. Must lie in the model's domain",
     )
+    plant: PlantRequest | None = Field(None, description="the flown plant's overrides; default: the current ones, {}: the model itself")
 
 
 class CheckpointLoadRequest(_Request):
@@ -205,8 +330,8 @@ class Health(_Response):
 class ActiveDisturbance(_Response):
     id: int | None = Field(description="None for the preset's own disturbance (not removable)")
     source: Literal["preset", "request"]
-    kind: Literal["constant", "noise", "force", "wind"]
-    params: dict[str, Any]
+    kind: Literal[KINDS]  # type: ignore[valid-type]
+    params: dict[str, Any] = Field(description="the kind's own fields (sim_core.disturbance), start_t in sim time")
     scale_now: float = Field(description="ramp envelope at the current sim time, 0..1")
 
 
@@ -292,6 +417,19 @@ class CheckpointList(_Response):
     default: str
     active: CheckpointInfo
     max_upload_bytes: int
+
+
+class ScenarioEntry(_Response):
+    name: str = Field(description="what POST /scenario {\"name\": ...} takes")
+    title: str = Field(description="the document's own name")
+    description: str
+    trajectory: str
+    duration: float = Field(description="sim time it flies [s]")
+    events: int
+
+
+class ScenarioList(_Response):
+    scenarios: list[ScenarioEntry]
 
 
 class Error(_Response):

@@ -234,3 +234,33 @@ def test_gui_controls_drive_the_sim(svc):
     wait_until(lambda: api.get("/state").json()["checkpoint"]["name"] == FALLBACK_NAME, timeout=10, what="swap back")
     api.post("/speed", json={"speed": 1.0})
     api.post("/reset", json={"trajectory": "figure8"})
+
+
+def test_panel_flies_a_shipped_scenario_and_sets_turbulence(svc):
+    api = httpx.Client(base_url=svc.api_url, timeout=10)
+    api.post("/reset", json={"trajectory": "figure8"}).raise_for_status()
+    msgs = listen(svc, 1.0)[0]
+    pick = _gui(msgs, "GuiDropdownMessage", "Scenario")
+    assert "wind_ramp" in pick["props"]["options"]
+    fly_btn = _gui(msgs, "GuiButtonMessage", "fly scenario")["uuid"]
+    turb = _gui(msgs, "GuiSliderMessage", "Turbulence W20 [m/s]")["uuid"]
+
+    def act(uuid: str, value) -> None:
+        listen(svc, 0.3, send=[{"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": value}}])
+
+    def dryden() -> list[dict]:
+        return [d for d in api.get("/disturbance").json()["active"] if d["kind"] == "dryden"]
+
+    act(turb, 8.0)
+    items = wait_until(dryden, timeout=5, what="turbulence from the panel")
+    assert len(items) == 1 and items[0]["params"]["wind_speed_20ft"] == 8.0
+    act(turb, 12.0)
+    items = wait_until(lambda: (d := dryden()) and d[0]["params"]["wind_speed_20ft"] == 12.0 and d, timeout=5, what="turbulence updated")
+    assert len(items) == 1
+    act(turb, 0.0)
+    wait_until(lambda: not dryden(), timeout=5, what="turbulence off")
+    act(pick["uuid"], "wind_ramp")
+    act(fly_btn, True)
+    s = wait_until(lambda: (s := api.get("/state").json())["scenario"] and s, timeout=10, what="the scenario flying")
+    assert s["scenario"]["name"] == "wind-ramp" and s["scenario"]["duration"] == 40.0
+    api.post("/reset", json={"trajectory": "figure8"})

@@ -243,7 +243,9 @@ def test_405_names_every_method_of_the_path(api):
 def test_the_schema_says_exactly_one_kind(api):
     body = api.get("/openapi.json").json()["paths"]["/disturbance"]["post"]["requestBody"]
     variants = body["content"]["application/json"]["schema"]["oneOf"]
-    assert [v["$ref"].rsplit("/", 1)[1] for v in variants] == ["ForceRequest", "WindRequest", "ExtraNoiseRequest"]
+    assert [v["$ref"].rsplit("/", 1)[1] for v in variants] == [
+        "ForceRequest", "WindRequest", "ExtraNoiseRequest", "ForceKind", "WindKind", "NoiseKind", "DrydenKind", "GustKind", "ConstantKind",
+    ]
 
 
 def test_a_step_that_went_nan_reports_no_forces(svc):
