@@ -22,6 +22,7 @@ from starlette.formparsers import MultiPartException, MultiPartParser
 from starlette.routing import Match
 
 from sim_core.ccm.checkpoint import MAX_CHECKPOINT_BYTES, CheckpointError
+from sim_core.params import error_line
 from sim_core.recording import to_npz
 from sim_core.traces import SIGNALS
 
@@ -366,7 +367,10 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
         rec, traces = command(runner.recording)
         if rec.stopped:
             raise HTTPException(409, f"no recording of this run: {rec.stopped}; POST /reset starts a new one")
-        doc = rec.recording()
+        try:
+            doc = rec.recording()
+        except ValidationError as e:  # the record is checked as a recording before it goes out
+            raise HTTPException(409, f"this run's record is not a valid recording ({error_line(e)})") from None
         if format == "json":
             body, media, name = doc.model_dump_json().encode(), "application/json", "recording.json"
         else:

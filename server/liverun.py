@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Iterator
+from typing import TYPE_CHECKING, Iterator, Sequence
 
 import torch
 
@@ -112,7 +112,7 @@ class LiveRun:
         key: str,
         api_ids: Iterator[int],
         *,
-        timeline: list[tuple[int, Event]] = (),
+        timeline: Sequence[tuple[int, Event]] = (),
         steps: int | None = None,
         name: str = "live",
         description: str = "",
