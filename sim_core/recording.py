@@ -3,17 +3,21 @@ preset, the sha256 of every checkpoint it flew, the code version, and every comm
 index of the step it took effect before. ``replay`` flies it again, bit for bit.
 
 Commands are scenario events (``sim_core.scenario.Event``); a live service records what it
-applied through ``apply_event`` the same way (``Recorder``).
+applied through ``apply_event`` the same way (``Recorder``). A recording is a JSON file, or an
+npz holding it beside the run's traces (``to_npz``), which ``slungsim replay`` compares with.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import subprocess
+import zipfile
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
 from pydantic import Field, ValidationError, model_validator
 
 from sim_core import assets
@@ -30,6 +34,7 @@ from sim_core.scenario import (
 )
 
 FORMAT = "slungsim-recording"
+NPZ_KEY = "recording"  # the recording's JSON inside an npz of traces
 _SHA = Field(pattern=r"^[0-9a-f]{64}$")
 
 
@@ -55,6 +60,9 @@ class Recording(_Doc):
         description="checkpoint names the run used ('' the default) -> the file and its sha256"
     )
     commands: list[Command] = Field(default_factory=list, max_length=10**6)
+    compiled: bool = Field(
+        False, description="flown by the torch.compile'd step; a replay flies the same kind, as the two differ in the last bits"
+    )
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -124,11 +132,33 @@ def record_scenario(sc: Scenario, *, duration: float | None = None, models_dir=N
     return tr, log, rec.recording(n)
 
 
+def to_npz(rec: Recording, traces: dict[str, np.ndarray]) -> bytes:
+    """One file of a run: the traces.npz arrays (t (N,), x (N, 18), ...) and the recording's
+    JSON under ``recording``. ``load_recording`` and ``slungsim replay`` read it."""
+    buf = io.BytesIO()
+    np.savez(buf, **traces, **{NPZ_KEY: np.array(rec.model_dump_json())})
+    return buf.getvalue()
+
+
+def _npz_text(path: Path) -> str:
+    try:
+        z = np.load(path, allow_pickle=False)
+    except OSError as e:
+        raise ScenarioError(f"recording {str(path)!r}: {e.strerror or e}") from None
+    except (ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise ScenarioError(f"{path}: not a readable npz ({str(e).splitlines()[0][:120]})") from None
+    if not isinstance(z, np.lib.npyio.NpzFile) or NPZ_KEY not in z.files:
+        raise ScenarioError(f"{path}: an npz without a recording (no {NPZ_KEY!r} array)")
+    with z:
+        return str(z[NPZ_KEY])
+
+
 def load_recording(path: str | os.PathLike) -> Recording:
-    """Read a recording (JSON); ScenarioError (one line) if it is unreadable or invalid."""
+    """Read a recording: JSON, or the npz of ``to_npz``; ScenarioError (one line) if it is
+    unreadable or invalid."""
     path = Path(path)
     try:
-        doc = json.loads(path.read_text())
+        doc = json.loads(_npz_text(path) if path.suffix.lower() == ".npz" else path.read_text())
     except OSError as e:
         raise ScenarioError(f"recording {str(path)!r}: {e.strerror or e}") from None
     except json.JSONDecodeError as e:
@@ -159,15 +189,16 @@ def check_checkpoints(rec: Recording, models_dir=None) -> None:
             )
 
 
-def replay(rec: Recording, *, models_dir=None, progress: bool = False):
+def replay(rec: Recording, *, models_dir=None, progress: bool = False, compile: bool | None = None):
     """Fly a recording again headless: (Traces, [LoggedEvent]). The recording's commands apply
-    at their steps (its scenario's own events are among them, and are not applied twice)."""
+    at their steps (its scenario's own events are among them, and are not applied twice).
+    ``compile``: the step kind (None: the one that flew the recording)."""
     check_checkpoints(rec, models_dir)
     sc = rec.scenario
     # names resolve to the recorded files, so that a default that changed since cannot slip in
     files = {k: v.file for k, v in rec.checkpoints.items()}
     flown = sc.model_copy(update={"checkpoint": files[""] if sc.checkpoint is None else files[sc.checkpoint], "events": []})
-    loop, ctx = build_loop(flown, models_dir=models_dir)
+    loop, ctx = build_loop(flown, models_dir=models_dir, compile=rec.compiled if compile is None else compile)
     for k, f in files.items():  # swaps by their recorded names, to the recorded files
         if k and k not in ctx.models:
             ctx.models[k] = ctx.model(f)
