@@ -41,6 +41,7 @@ def _equal(a, b):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")  # one local Ray instance at a time on a small machine
 def test_ray_two_workers_match_local_and_survive_a_killed_worker(ray_local, tmp_path):
     c = spec.parse(DOC)
     local = campaign.run_campaign(c, shard=64)

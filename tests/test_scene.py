@@ -115,6 +115,7 @@ def test_the_asset_loads():
     assert np.abs(parts["frame"][0]).max() < 0.25  # small enough to fly 0.44 m apart
 
 
+@pytest.mark.realtime
 def test_clients_see_drones_and_cables_move(svc):
     seconds = 3.0
     runs = listen(svc, seconds, clients=3)  # any number of browsers at once
@@ -143,6 +144,7 @@ def test_clients_see_drones_and_cables_move(svc):
     assert (len(poses) - 1) / span >= 20, f"{(len(poses) - 1) / span:.1f} drone updates/s on the wire"
 
 
+@pytest.mark.realtime
 def test_scene_draws_at_least_30_hz(svc):
     f0, t0 = svc.scene.frames, time.perf_counter()
     time.sleep(2.0)

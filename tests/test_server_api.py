@@ -86,6 +86,7 @@ def test_health_docs_and_state(api):
     assert wait_sim(api, t0 + 0.2)["step"] > s["step"]
 
 
+@pytest.mark.realtime
 def test_runs_at_the_requested_speed(fresh):
     """At 0.25x a step has 40 ms of budget, far above its cost: sim time tracks wall time within 1 %."""
     fresh.post("/speed", json={"speed": 0.25}).raise_for_status()

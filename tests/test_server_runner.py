@@ -81,6 +81,7 @@ def test_commands_from_many_threads_all_apply(runner):
     assert runner.latest.status.ude_enabled is True
 
 
+@pytest.mark.realtime
 def test_behind_real_time_is_counted_and_said(runner):
     runner.set_speed(10.0)  # a 1 ms period: no step is that fast
     s0 = runner.latest.status

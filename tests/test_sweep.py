@@ -242,6 +242,7 @@ def local_ray():
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")  # one local Ray instance at a time on a small machine
 def test_two_trials_ranked_by_envelope_p1_and_the_best_checkpoint_certifies_as_its_card(local_ray, tmp_path):
     import pyarrow.parquet as pq
 
@@ -285,6 +286,7 @@ def test_two_trials_ranked_by_envelope_p1_and_the_best_checkpoint_certifies_as_i
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")  # one local Ray instance at a time on a small machine
 def test_asha_stops_the_poor_trial_early(local_ray, tmp_path):
     from sim_core.sweep import run_sweep
 
