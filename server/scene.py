@@ -20,6 +20,7 @@ from sim_core.disturbance import WindDisturbance
 from sim_core.reference import OMEGA, TRAJECTORIES, payload_path
 
 from server import checkpoints as ckpt
+from server.camera import CameraControl
 from server.runner import Conflict, LoopNotRunning, Published, Runner
 
 ASSETS = web_assets_dir()
@@ -121,8 +122,6 @@ class Scene:
     def _build_scene(self) -> None:
         sc = self.server.scene
         sc.set_up_direction("+z")
-        self.server.initial_camera.position = (-1.8, -5.8, 3.1)
-        self.server.initial_camera.look_at = (0.8, -0.4, 0.2)  # right of the path: the panel covers the right
         sc.add_grid("/ground", width=10.0, height=8.0, cell_size=0.5, position=(0.0, 0.0, -0.6))
         self.ref_path = sc.add_line_segments("/reference/path", np.zeros((1, 2, 3)), (150, 150, 150), thickness=0.012)
         self.ref_point = sc.add_icosphere("/reference/point", radius=0.05, color=(40, 200, 80), opacity=0.6)
@@ -184,6 +183,7 @@ class Scene:
                 self.domain_label.text = f"left the domain: {s['reason']}" if not s["alive"] else ""
                 self.domain_label.visible = not s["alive"]
             self._draw_twin(p)
+        self.camera.update(s)
         self._drawn_version = p.version
         self.frames += 1
 
@@ -264,6 +264,8 @@ class Scene:
             )
             self.fork_ckpt_btn = gui.add_button("fork twin: other checkpoint", hint="a twin flying the checkpoint above")
             self.end_twin_btn = gui.add_button("end twin")
+        with gui.add_folder("View"):
+            self.camera = CameraControl(self.server)  # the initial camera too, framed at each update
         self.charts_folder = gui.add_folder("Charts")
         self.err_chart = self.ude_chart = None
         self._make_charts(twin=False)

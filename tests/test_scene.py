@@ -234,3 +234,34 @@ def test_gui_controls_drive_the_sim(svc):
     wait_until(lambda: api.get("/state").json()["checkpoint"]["name"] == FALLBACK_NAME, timeout=10, what="swap back")
     api.post("/speed", json={"speed": 1.0})
     api.post("/reset", json={"trajectory": "figure8"})
+
+
+def _camera(msgs, kind: str, field: str, *, initial: bool) -> list[np.ndarray]:
+    return [np.asarray(m[field]) for _, m in msgs if m["type"] == kind and m["initial"] is initial]
+
+
+def test_a_browser_opens_framed_on_the_bodies(svc):
+    msgs = listen(svc, 1.0)[0]
+    look_at = _camera(msgs, "SetCameraLookAtMessage", "look_at", initial=True)[-1]
+    position = _camera(msgs, "SetCameraPositionMessage", "position", initial=True)[-1]
+    payload = updates(msgs, "SetPositionMessage", "/payload", "position")[-1][1]
+    # close enough that a drone (0.33 m across) is tens of pixels, with payload and drones in view
+    assert 1.0 < np.linalg.norm(position - look_at) < 4.0
+    assert np.linalg.norm(look_at - payload) < 1.0
+
+
+def test_follow_payload_moves_the_camera_with_it(svc):
+    follow = _gui(listen(svc, 0.5)[0], "GuiCheckboxMessage", "Follow payload")
+    try:
+        msgs = listen(svc, 1.5, send=[{"type": "GuiUpdateMessage", "uuid": follow["uuid"], "updates": {"value": True}}])[0]
+        looks = _camera(msgs, "SetCameraLookAtMessage", "look_at", initial=False)
+        payloads = np.asarray([p for _, p in updates(msgs, "SetPositionMessage", "/payload", "position")])
+        assert len(looks) > 10, f"{len(looks)} camera moves in 1.5 s"
+        # each time the camera looks at where the payload is drawn: exactly, but for the updates
+        # viser drops from a client's queue when a newer position of the same node overtakes them
+        gaps = np.asarray([np.linalg.norm(payloads - look, axis=1).min() for look in looks])
+        assert np.median(gaps) < 1e-6 and gaps.max() < 0.05, gaps.max()
+    finally:
+        listen(svc, 0.3, send=[{"type": "GuiUpdateMessage", "uuid": follow["uuid"], "updates": {"value": False}}])
+    msgs = listen(svc, 1.0)[0]
+    assert not _camera(msgs, "SetCameraLookAtMessage", "look_at", initial=False), "the camera still follows"
