@@ -26,6 +26,7 @@ from sim_core.disturbance import ForceDisturbance, WindDisturbance
 from sim_core.traces import SIGNALS
 
 from server import checkpoints as ckpt
+from server import export
 from server.encode import TraceBodies
 from server.runner import Conflict, LoopNotRunning, Published, Runner, RunStatus
 from server.schemas import (
@@ -282,6 +283,8 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
             raise HTTPException(415, "send application/json {\"name\": ...} or multipart/form-data with field 'file'")
         await run_in_threadpool(command, runner.set_model, model, info)
         return CheckpointLoaded(active=info)
+
+    app.include_router(export.router(runner))
 
     for route in app.routes:
         if isinstance(route, APIRoute) and route.methods & {"POST", "DELETE"}:

@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from sim_core.ccm.model import CCMModel
 from sim_core.closed_loop import ClosedLoop
 from sim_core.disturbance import Disturbance
-from sim_core.params import DisturbanceParams
+from sim_core.params import DisturbanceParams, PhysicalParams
 from sim_core.traces import Traces
 from sim_core.twin import Lockstep, fork, prepare
 
@@ -204,6 +204,11 @@ class Runner:
     @property
     def trace_capacity(self) -> int:
         return self._trace_capacity
+
+    @property
+    def plant(self) -> PhysicalParams:
+        """The flown bodies (their cable length places the drones of the traces' states)."""
+        return self._loop.plant
 
     def traces(self, *, since: float | None, signals: list[str], run: Run = "main") -> dict[str, np.ndarray]:
         """Rows with t > since of the named signals, scenario 0: t (N,), each (N, *shape).

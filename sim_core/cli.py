@@ -251,6 +251,8 @@ def cmd_simulate(args) -> int:
 
         label = f"UDE {'on' if params.ude.enabled else 'off'}"
         plot_runs({label: tr}, args.plot, title=title)
+    for write in getattr(args, "outputs", ()):  # outputs the layers above add (slungsim: --html)
+        write(args, tr, params, title)
     summary = summarize(tr, rate, traces.alive.numpy(), traces.reason)
     print(json.dumps(summary))
     if summary["diverged"]:

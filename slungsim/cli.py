@@ -23,10 +23,29 @@ def build_parser() -> sim_cli._Parser:
     ap = sim_cli._Parser(prog="slungsim", description=__doc__.splitlines()[0].replace("``", ""))
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=sim_cli._Parser)
     sim_cli.add_parsers(sub)
+    _add_html_option(sub.choices["simulate"])
     ccm_cli.add_parsers(sub)
     campaign_cli.add_parser(sub)
     server_cli.add_parsers(sub)
     return ap
+
+
+def _add_html_option(sp) -> None:
+    """``simulate --html``: the page is drawn by the server layer, which sim_core may not import;
+    sim_core's simulate calls each of ``args.outputs`` with the run's traces."""
+
+    def write_html(args, tr, params, title) -> None:
+        if args.html:
+            from server.export import write_flight_html
+
+            write_flight_html(args.html, tr, params.plant_physical(), title=f"slungsim: {title}")
+
+    sp.add_argument(
+        "--html",
+        metavar="out.html",
+        help="also write a self-contained 3D page of the flight with a timeline (opens from a file, offline; scenario 0 of a batch)",
+    )
+    sp.set_defaults(outputs=(write_html,))
 
 
 def main(argv: list[str] | None = None) -> int:
