@@ -87,7 +87,8 @@ def flight_page(flight: Flight, *, title: str = "slungsim flight") -> str:
         try:
             nodes = _build(server, flight)
             serializer = server.get_scene_serializer()
-            _play(serializer, flight, nodes)
+            with server.atomic():  # no browser to wake per message: half the cost of a page
+                _play(serializer, flight, nodes)
             page = serializer.as_html()
         finally:
             server.stop()
