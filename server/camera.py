@@ -78,6 +78,7 @@ class CameraControl:
             "Follow payload", False, hint="keep the payload at the centre of the view; orbit and zoom still work"
         )
         self._framed_at = -math.inf
+        self._look_at: np.ndarray | None = None  # what the initial camera was last set to
 
     def update(self, snapshot: dict) -> None:
         """After a scene update drawn from ``snapshot`` (the runner's published one)."""
@@ -86,8 +87,9 @@ class CameraControl:
             self._framed_at = now
             position, look_at = framing(bodies(snapshot), aspect=self.ASPECT, right_shift=self.RIGHT_SHIFT)
             # a connected browser keeps its view: viser moves only those that connect later
-            self.server.initial_camera.position = position
-            self.server.initial_camera.look_at = look_at
+            if self._look_at is None or not np.allclose(look_at, self._look_at, atol=0.01):  # hover: once
+                self.server.initial_camera.position = position
+                self.server.initial_camera.look_at = self._look_at = look_at
         payload = np.asarray(snapshot["payload_pos"], dtype=np.float64)
         if self.follow.value and np.isfinite(payload).all():
             self._follow(payload)
