@@ -13,8 +13,8 @@ import numpy as np
 import viser
 
 FOV_RAD = 75.0 * math.pi / 180.0  # viser's default vertical field of view
-# Seen from behind and above the path's -y side, as the scene's overview is: the figure-8 is
-# wider in x, so looking along +y shows all of it, and the drones above the payload stay apart.
+# From the -y side, behind and above: the figure-8 is wider in x, so looking along +y shows all
+# of it, and from above the drones over the payload stay apart on the screen.
 VIEW_DIRECTION = np.array([-2.6, -5.4, 2.9]) / np.linalg.norm([-2.6, -5.4, 2.9])
 FILL = 0.6  # share of the view's width and height the framed points may span
 MIN_EXTENT_M = 1.0  # a single point (hover, one frame) still gets a view of its surroundings

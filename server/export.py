@@ -2,8 +2,9 @@
 scene serializer and played back by viser's own built client, both inlined in the page (the
 recording as base64), so it opens from file:// with no server and no network.
 
-``flight_page(traces, physical)`` builds the page; ``router(runner)`` serves the last seconds of
-the live run as ``GET /recording.html``.
+``flight_page(sample_flight(traces, physical))`` builds the page, ``write_flight_html`` writes it
+(``slungsim simulate --html``), ``router(runner)`` serves the live run's last seconds as
+``GET /recording.html``.
 """
 
 from __future__ import annotations

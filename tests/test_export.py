@@ -152,32 +152,43 @@ def test_simulate_html_into_a_folder_is_a_one_line_error(tmp_path):
     assert r.returncode == 1 and r.stderr.count("\n") == 1 and r.stderr.startswith("error: "), r.stderr
 
 
-def test_before_the_first_step_the_page_shows_the_state_as_it_stands():
-    from fastapi import FastAPI
-
+@pytest.fixture(scope="module")
+def idle():
+    """The service's API over a runner that never starts: (runner, GET on the app)."""
     from server import checkpoints as ckpt
-    from server import export
+    from server.api import create_app
     from server.runner import Runner
     from sim_core.closed_loop import ClosedLoop
 
-    model, info = ckpt.load_named(models_copy(Path(tempfile.mkdtemp())), ckpt.FALLBACK_NAME)
-    runner = Runner(ClosedLoop(preset("paper"), model, trajectory="circle"), checkpoint=info)  # never started
-    app = FastAPI()
-    app.include_router(export.router(runner))
+    models = models_copy(Path(tempfile.mkdtemp()))
+    model, info = ckpt.load_named(models, ckpt.FALLBACK_NAME)
+    runner = Runner(ClosedLoop(preset("paper"), model, trajectory="circle"), checkpoint=info)
+    app = create_app(runner, models_dir=models)
 
-    async def get():
-        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test") as c:
-            return await c.get("/recording.html")
+    def get(path: str, **params) -> httpx.Response:
+        async def once() -> httpx.Response:
+            async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test") as c:
+                return await c.get(path, params=params)
 
-    r = asyncio.run(get())
+        return asyncio.run(once())
+
+    return runner, get
+
+
+def test_before_the_first_step_the_page_shows_the_state_as_it_stands(idle):
+    runner, get = idle
+    r = get("/recording.html")
     assert r.status_code == 200, r.text[:300]
     rec = recording(r.text)
     assert rec["durationSeconds"] == 0.0  # one frame
-    created = {m["name"]: m for _, m in rec["messages"] if m["type"] == "FrameMessage"}
     drones = drone_positions(torch.as_tensor([runner.latest.snapshot["x"]]), PHYSICAL).numpy()[0]
-    placed = [m["position"] for _, m in rec["messages"] if m["type"] == "SetPositionMessage" and m["name"] == "/drones/d1"]
-    assert "/drones/d1" in created and placed
-    np.testing.assert_allclose(placed[-1], drones[0], atol=1e-6)
+    np.testing.assert_allclose(positions(rec, "/drones/d1", 1)[0], drones[0], atol=1e-6)
+
+
+@pytest.mark.parametrize("last_s", ["0", "0.5", "601", "nan", "inf", "a"])
+def test_recording_bounds(idle, last_s):
+    r = idle[1]("/recording.html", last_s=last_s)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "last_s"], r.text
 
 
 @pytest.fixture(scope="module")
@@ -187,6 +198,7 @@ def api(tmp_path_factory):
             yield c
 
 
+@pytest.mark.slow
 def test_recording_of_the_live_run(api):
     wait_until(lambda: api.get("/state").json()["t"] >= 1.5, timeout=120, what="1.5 s of sim time")
     r = api.get("/recording.html", params={"last_s": 1})
@@ -200,9 +212,3 @@ def test_recording_of_the_live_run(api):
     t = np.asarray(tr["t"])
     i = np.searchsorted(t, float(re.search(r"t = [\d.]+-([\d.]+) s", r.text).group(1)) - 0.05)
     assert np.linalg.norm(np.asarray(tr["x"])[i:, :3] - last, axis=1).min() < 1e-4
-
-
-@pytest.mark.parametrize("last_s", ["0", "0.5", "601", "nan", "inf", "a"])
-def test_recording_bounds(api, last_s):
-    r = api.get("/recording.html", params={"last_s": last_s})
-    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "last_s"], r.text
