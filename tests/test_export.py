@@ -46,12 +46,30 @@ def traces(seconds: float = 2.0, dt: float = 0.01) -> dict[str, np.ndarray]:
 
 
 def recording(page: str) -> dict:
-    """The viser recording a page embeds: durationSeconds and messages [(time, message)]."""
+    """The viser recording a page embeds: durationSeconds and messages [(time, message)], with
+    arrays as numpy. Layout: [size][zstd of: [msgpack size][msgpack][8-aligned raw buffers]]."""
     b64 = re.search(r'window\.__VISER_EMBED_DATA__="([^"]+)"', page).group(1)
     raw = base64.b64decode(b64)
     inner = zstandard.ZstdDecompressor().decompress(raw[8:], max_output_size=int.from_bytes(raw[:8], "little"))
     n = int.from_bytes(inner[:8], "little")
-    return msgspec.msgpack.decode(inner[8 : 8 + n])
+    rec = msgspec.msgpack.decode(inner[8 : 8 + n])
+    buffers, off = [], 8 + n
+    for size in rec["binaryBufferLengths"]:
+        off += (8 - off % 8) % 8
+        buffers.append(inner[off : off + size])
+        off += size
+
+    def fill(v):
+        if isinstance(v, dict) and "__binary_index" in v:
+            return np.frombuffer(buffers[v["__binary_index"]], dtype=v["dtype"])
+        if isinstance(v, dict):
+            return {k: fill(x) for k, x in v.items()}
+        if isinstance(v, list):
+            return [fill(x) for x in v]
+        return v
+
+    rec["messages"] = fill(rec["messages"])
+    return rec
 
 
 def positions(rec: dict, name: str, frames: int) -> np.ndarray:
@@ -98,6 +116,14 @@ def test_the_page_embeds_the_flight_and_names_nothing_outside():
     assert rec["durationSeconds"] == pytest.approx(2.0)
     np.testing.assert_allclose(positions(rec, "/payload", len(f.t))[1:], f.payload[1:], atol=1e-6)  # float32
     np.testing.assert_allclose(positions(rec, "/drones/d2", len(f.t)), f.drones[:, 1], atol=1e-6)
+    # the cables run from the payload to the drones of the same frame
+    cables = [(round(t * FPS), m["updates"]["points"]) for t, m in rec["messages"]
+              if m["type"] == "SceneNodeUpdateMessage" and m["name"] == "/cables" and "points" in m["updates"]]
+    assert len(cables) == len(f.t)
+    for k, pts in cables:
+        seg = pts.reshape(3, 2, 3)
+        np.testing.assert_allclose(seg[:, 0], np.repeat(f.payload[k][None], 3, 0), atol=1e-6)
+        np.testing.assert_allclose(seg[:, 1], f.drones[k], atol=1e-6)
     created = {m["name"] for _, m in rec["messages"] if "props" in m and "name" in m}
     assert {"/payload", "/cables", "/payload_trail", "/reference/path", "/drones/d1/rotors", "/ground"} <= created
     labels = [m["updates"]["text"] for _, m in rec["messages"] if m["type"] == "SceneNodeUpdateMessage"

@@ -31,7 +31,7 @@ def _shot(page) -> np.ndarray:
 def test_the_page_plays_offline(tmp_path, artifacts_dir):
     from playwright.sync_api import sync_playwright
 
-    tr = traces(120.0)  # longer than the test: the player loops at the end
+    tr = traces(30.0)
     tr["x"][:, 0], tr["x"][:, 1] = np.cos(0.6 * tr["t"]), np.sin(0.6 * tr["t"])  # a 1 m circle
     path = tmp_path / "flight.html"
     path.write_text(flight_page(sample_flight(tr, PHYSICAL), title="offline flight"))
@@ -58,8 +58,8 @@ def test_the_page_plays_offline(tmp_path, artifacts_dir):
             now = lambda: float(clock.input_value() or "nan")  # noqa: E731
             wait_until(lambda: now() >= 0.5, timeout=60, what="the timeline to start", every=0.2)
             a, t_a = _shot(page), now()
-            # the player's clock is the wall clock: a slow frame jumps it, never stops it
-            wait_until(lambda: now() >= t_a + 1.0, timeout=60, what="the timeline to advance 1 s", every=0.2)
+            # the player's clock is the wall clock (a slow frame jumps it), and it loops at the end
+            wait_until(lambda: abs(now() - t_a) >= 1.0, timeout=60, what="the timeline to move 1 s", every=0.2)
             b = _shot(page)
             page.screenshot(path=str(artifacts_dir / "export_page.png"))
         finally:
