@@ -27,7 +27,7 @@ from sim_core.recording import to_npz
 from sim_core.traces import SIGNALS
 
 from server import checkpoints as ckpt
-from server import scenarios
+from server import export, scenarios
 from server.encode import TraceBodies
 from server.runner import Conflict, LoopNotRunning, Published, Runner, RunStatus
 from server.schemas import (
@@ -376,6 +376,7 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
         else:
             body, media, name = to_npz(doc, traces), "application/octet-stream", "recording.npz"
         return Response(body, media_type=media, headers={"content-disposition": f'attachment; filename="{name}"'})
+    app.include_router(export.router(runner))
 
     for route in app.routes:
         if isinstance(route, APIRoute) and route.methods & {"POST", "DELETE"}:
