@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
-from typing import Literal
+from typing import Callable, Literal
 
 import numpy as np
 
@@ -41,7 +41,7 @@ def run_campaign(
     workers: int | None = None,
     models_dir: str | None = None,
     device: str = "cpu",
-    progress: bool = False,
+    progress: bool | Callable[[int], None] = False,
     figure: bool = True,
     max_retries: int = 3,
     ray_options: dict | None = None,
@@ -54,6 +54,8 @@ def run_campaign(
     ``workers`` CPUs); every scenario's result is the same as on the local engine.
     ray_options: further keywords of ``ray_engine.run_ray`` (cpus_per_task, fault_marker).
     compile: ``torch.compile`` the batched step (``engine.run_shard``).
+    progress: True for a progress bar; a callable is called instead with the scenario-steps
+    flown since its last call.
     """
     if not 1 <= shard <= 65536:
         raise ValueError(f"shard: {shard} is outside [1, 65536]")
@@ -61,11 +63,11 @@ def run_campaign(
     bl, binfo = bounds(c, models_dir=models_dir)
     total = c.scenarios * len(c.arms) * int(round(c.duration / engine.arm_params(c, 0).dt))
     bar = None
-    if progress:
+    if progress is True:
         from tqdm import tqdm
 
         bar = tqdm(total=total, desc="campaign", unit="step", unit_scale=True, mininterval=0.5)
-    tick = bar.update if bar is not None else None
+    tick = bar.update if bar is not None else progress or None
     if engine_name == "local":
         parts = engine.run_local(c, bl, shard=shard, models_dir=models_dir, device=device, progress=tick, compile=compile)
     elif engine_name == "ray":
