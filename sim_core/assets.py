@@ -1,5 +1,5 @@
 """Where the shipped data lies: the models folder (checkpoints and their cards), the scenario
-files and the scene's meshes. The one place that locates them, for the CLI, the service and the Python API.
+and campaign files and the scene's meshes. The one place that locates them, for the CLI, the service and the Python API.
 
 The models folder is, in order:
 1. an explicit ``models_dir`` (``--models-dir`` on the command line),
@@ -22,7 +22,7 @@ _ROOT = Path(__file__).resolve().parents[1]  # the checkout, or site-packages wh
 
 
 def _shipped(name: str) -> Path:
-    """``name`` (models, scenarios or web_assets) beside the code in a checkout, else inside the wheel."""
+    """``name`` (models, scenarios, campaigns or web_assets) beside the code in a checkout, else inside the wheel."""
     for folder in (_ROOT / name, _ROOT / "slungsim" / name):
         if folder.is_dir():
             return folder
@@ -37,6 +37,11 @@ def shipped_models_dir() -> Path:
 def scenarios_dir() -> Path:
     """The folder of the shipped scenario files (``scenarios/``)."""
     return _shipped("scenarios")
+
+
+def campaigns_dir() -> Path:
+    """The folder of the shipped campaign documents (``campaigns/``)."""
+    return _shipped("campaigns")
 
 
 def web_assets_dir() -> Path:

@@ -38,6 +38,7 @@ def installed(tmp_path_factory) -> Path:
     names = zipfile.ZipFile(wheel).namelist()
     assert {"slungsim/models/ccm_default.pt", "slungsim/models/ccm_default.json", "slungsim/web_assets/quadrotor.obj"} <= set(names)
     assert {f"slungsim/scenarios/{p.name}" for p in (REPO / "scenarios").glob("*.yaml")} <= set(names)
+    assert {f"slungsim/campaigns/{p.name}" for p in (REPO / "campaigns").glob("*.yaml")} <= set(names)
     assert not [n for n in names if n.startswith("tests/")]
     venv = root / "venv"
     _run([sys.executable, "-m", "venv", "--without-pip", venv], cwd=root)
