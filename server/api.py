@@ -25,7 +25,9 @@ from sim_core.ccm.checkpoint import MAX_CHECKPOINT_BYTES, CheckpointError
 from sim_core.disturbance import ForceDisturbance, WindDisturbance
 from sim_core.traces import SIGNALS
 
+from server import campaigns as campaign_routes
 from server import checkpoints as ckpt
+from server.campaign_jobs import Campaigns
 from server.encode import TraceBodies
 from server.runner import Conflict, LoopNotRunning, Published, Runner, RunStatus
 from server.schemas import (
@@ -94,8 +96,8 @@ _TRACES_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
-def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
-    """The API of one running service."""
+def create_app(runner: Runner, *, models_dir: Path, campaigns: Campaigns) -> FastAPI:
+    """The API of one running service; ``campaigns`` serves /campaigns."""
     bodies = TraceBodies()
     app = FastAPI(
         title="slungsim live service",
@@ -283,6 +285,7 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
         await run_in_threadpool(command, runner.set_model, model, info)
         return CheckpointLoaded(active=info)
 
+    app.include_router(campaign_routes.router(campaigns))
     for route in app.routes:
         if isinstance(route, APIRoute) and route.methods & {"POST", "DELETE"}:
             route.responses.setdefault(503, _NOT_RUNNING)

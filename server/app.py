@@ -23,6 +23,7 @@ from sim_core.params import preset as make_preset
 
 from server import checkpoints as ckpt
 from server.api import create_app
+from server.campaign_jobs import Campaigns
 from server.runner import TRACE_CAPACITY, Runner
 from server.scene import Scene
 
@@ -98,6 +99,7 @@ class Service:
             raise ValueError(f"trace_seconds {trace_seconds} outside [1, 3600]")
         capacity = int(round(trace_seconds / params.dt))
         self.runner = Runner(loop, checkpoint=info, speed=speed, trace_capacity=capacity, warnings=tuple(warnings))
+        self.campaigns = Campaigns(models_dir)
         self._api_port, self._viser_port = api_port, viser_port
         self.viser: viser.ViserServer | None = None
         self.scene: Scene | None = None
@@ -124,9 +126,9 @@ class Service:
             _check_free(self.host, self._viser_port)
             self.runner.start()
             self.viser = viser.ViserServer(host=self.host, port=self._viser_port, label="slungsim", verbose=False)
-            self.scene = Scene(self.viser, self.runner, models_dir=self.models_dir)
+            self.scene = Scene(self.viser, self.runner, models_dir=self.models_dir, campaigns=self.campaigns)
             self.scene.start()
-            app = create_app(self.runner, models_dir=self.models_dir)
+            app = create_app(self.runner, models_dir=self.models_dir, campaigns=self.campaigns)
             # Access logs would cost the sim thread GIL time under load.
             config = uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off")
             self._http = uvicorn.Server(config)
@@ -145,11 +147,13 @@ class Service:
         return self
 
     def stop(self) -> None:
-        """Stop the API, the scene and the sim; both ports are free afterwards."""
+        """Stop the API, the scene, the campaigns and the sim; both ports are free afterwards, and
+        no campaign worker or folder is left."""
         if self._http is not None:
             self._http.should_exit = True
             if self._http_thread is not None:
                 self._http_thread.join(10.0)
+        self.campaigns.close()
         if self.scene is not None:
             self.scene.stop()
         if self.viser is not None:

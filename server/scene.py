@@ -20,6 +20,8 @@ from sim_core.disturbance import WindDisturbance
 from sim_core.reference import OMEGA, TRAJECTORIES, payload_path
 
 from server import checkpoints as ckpt
+from server.campaign_jobs import Campaigns
+from server.campaign_panel import CampaignPanel
 from server.runner import Conflict, LoopNotRunning, Published, Runner
 
 ASSETS = web_assets_dir()
@@ -70,8 +72,10 @@ def reference_segments(trajectory: str, n: int = 400) -> np.ndarray:
 class Scene:
     """Scene nodes + GUI over ``runner``; ``start()`` launches the drawing thread."""
 
-    def __init__(self, server: viser.ViserServer, runner: Runner, *, models_dir: Path, rate_hz: float = 40.0) -> None:
-        self.server, self.runner, self.models_dir = server, runner, models_dir
+    def __init__(
+        self, server: viser.ViserServer, runner: Runner, *, models_dir: Path, campaigns: Campaigns | None = None, rate_hz: float = 40.0
+    ) -> None:
+        self.server, self.runner, self.models_dir, self.campaigns = server, runner, models_dir, campaigns
         self.period = 1.0 / rate_hz
         self.frames = 0  # scene updates sent
         self._stop = threading.Event()
@@ -267,6 +271,7 @@ class Scene:
         self.charts_folder = gui.add_folder("Charts")
         self.err_chart = self.ude_chart = None
         self._make_charts(twin=False)
+        self.campaign_panel = CampaignPanel(gui, self.campaigns) if self.campaigns is not None else None
         self._wire()
 
     def _make_charts(self, *, twin: bool) -> None:
@@ -369,6 +374,8 @@ class Scene:
         if (p.twin is not None) != self._charts_twin:
             self._make_charts(twin=p.twin is not None)
         self._update_charts(twin=p.twin is not None)
+        if self.campaign_panel is not None:
+            self.campaign_panel.update()
 
     def _sync(self, key: str, value, apply) -> None:
         if self._synced.get(key, _UNSET) != value:

@@ -40,6 +40,15 @@ def wait_until(probe: Callable[[], T | None], *, timeout: float, what: str, ever
         time.sleep(every)
 
 
+def is_our_child(pid: int) -> bool:
+    """pid is a process of this one's, running or a zombie (Linux: read from /proc)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return int(stat.rsplit(")", 1)[1].split()[1]) == os.getpid()
+
+
 def spawn_serve(
     *args: str, timeout: float = 60.0, command: tuple[str, ...] = (sys.executable, "-m", "server.app"), cwd: Path = ROOT
 ) -> tuple[subprocess.Popen, str, str, list[str]]:

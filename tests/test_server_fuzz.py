@@ -3,9 +3,9 @@ exactly ``schemathesis run URL/openapi.json --checks all``, must find nothing.
 
 --checks all holds the checks an earlier Python-API fuzz here ran (no 5xx, response schema and
 content type conformance) and adds status codes, headers, Allow, positive and negative data.
-It runs from the repository root so that schemathesis.toml applies: the two operations whose
+It runs from the repository root so that schemathesis.toml applies: the operations whose
 schema-valid bodies can still be refused with a documented 422 (a physically impossible x0, a
-file that is not a checkpoint).
+file that is not a checkpoint, a campaign naming a checkpoint that the models folder lacks).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import httpx
 import pytest
 
 from server.app import Service
-from server.testing import ROOT, models_copy
+from server.testing import ROOT, is_our_child, models_copy
 
 SCHEMATHESIS = Path(sys.executable).parent / "schemathesis"
 # Per operation and phase; the coverage phase's boundary cases come on top. The default (100)
@@ -31,6 +31,9 @@ MAX_EXAMPLES = 15
 def service(tmp_path_factory):
     with Service(api_port=0, viser_port=0, models_dir=models_copy(tmp_path_factory.mktemp("models"))) as s:
         yield s
+        left = [(j.pid, j.folder) for j in s.campaigns.jobs()]
+    # the campaigns the fuzzer started: none outlives the service, neither its worker nor its folder
+    assert not [pid for pid, folder in left if is_our_child(pid) or folder.exists()]
 
 
 @pytest.mark.slow
