@@ -182,8 +182,8 @@ def _lower_priority(pid: int, nice: int) -> None:
 class Campaigns:
     """The service's campaigns: at most one flying, up to ``limits.kept`` remembered."""
 
-    def __init__(self, models_dir: Path, *, limits: CampaignLimits = LIMITS) -> None:
-        self.models_dir, self.limits = Path(models_dir), limits
+    def __init__(self, models_dir: Path) -> None:
+        self.models_dir, self.limits = Path(models_dir), LIMITS
         self._jobs: dict[str, Job] = {}  # in submission order
         self._lock = threading.Lock()
         self._ctx = multiprocessing.get_context("spawn")

@@ -17,7 +17,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, Field, ValidationError
 
-from server.campaign_jobs import LIMITS, Busy, CampaignRequest, Campaigns, Job, JobState, Refused, parse_request
+from server.campaign_jobs import Busy, CampaignLimits, CampaignRequest, Campaigns, Job, JobState, Refused, parse_request
 from server.schemas import Error
 
 PARQUET = "application/vnd.apache.parquet"
@@ -52,7 +52,7 @@ class CampaignStatus(BaseModel):
 
 class CampaignList(BaseModel):
     campaigns: list[CampaignStatus] = Field(description="oldest first, without their summaries")
-    limits: dict[str, float] = Field(description="the service's bounds on a campaign")
+    limits: CampaignLimits = Field(description="the service's bounds on a campaign, and how it runs one")
 
 
 def status(job: Job, *, summary: bool = True) -> CampaignStatus:
@@ -149,7 +149,7 @@ def router(campaigns: Campaigns) -> APIRouter:
 
     @r.get("/campaigns", response_model=CampaignList)
     def list_campaigns() -> CampaignList:
-        return CampaignList(campaigns=[status(j, summary=False) for j in campaigns.jobs()], limits=LIMITS.model_dump())
+        return CampaignList(campaigns=[status(j, summary=False) for j in campaigns.jobs()], limits=campaigns.limits)
 
     @r.get("/campaigns/{job_id}", response_model=CampaignStatus, responses={404: _UNKNOWN})
     def get_campaign(job_id: str = _ID) -> CampaignStatus:
