@@ -6,7 +6,11 @@
 --mix mixed gives the clients roles: most poll; some push (forces and winds with durations,
 then clears), swap the checkpoint by name, toggle the UDE, or download the whole trace ring
 (JSON or CSV) every 5-15 s. --twin forks a twin before the load starts (another checkpoint,
-or the UDE off) so that the loop steps two systems.
+or the UDE off) so that the loop steps two systems. --campaign FILE posts that Monte-Carlo
+campaign as the load starts (--campaign-scenarios N to change its N) and reports its wall time
+and the loop's missed deadlines while it flew.
+
+    python -m server.loadbench --clients 20 --duration 300 --campaign campaigns/figure8_ude.yaml --campaign-scenarios 256
 
 Starts its own ``serve`` process on free ports (or targets --url) and runs the clients at a
 lower priority than the server (--nice), then prints the loop's real-time factor and missed
@@ -160,6 +164,42 @@ async def _sample_rss(pid: int, out: list, end: float) -> None:
         await asyncio.sleep(1.0)
 
 
+async def _follow_campaign(c: httpx.AsyncClient, doc: dict, end: float) -> dict:
+    """POST the campaign, poll it until it ends or the load does (then cancel it); the loop's
+    counters at the POST and at its end give the missed deadlines while it flew."""
+    s0, t0 = (await c.get("/state")).json(), time.perf_counter()
+    r = await c.post("/campaigns", json=doc)
+    if r.status_code != 202:
+        raise RuntimeError(f"POST /campaigns: HTTP {r.status_code}: {r.text[:300]}")
+    loc = r.headers["location"]
+    st = r.json()
+    while st["state"] in ("queued", "running") and time.monotonic() < end:
+        await asyncio.sleep(1.0)
+        try:
+            st = (await c.get(loc)).json()
+        except httpx.HTTPError:  # a poll lost to a closed keep-alive connection: the next one counts
+            continue
+    s1, t1 = (await c.get("/state")).json(), time.perf_counter()
+    if st["state"] in ("queued", "running"):
+        await c.delete(loc)  # not done within the load: the service is left as it was found
+    steps = s1["steps"] - s0["steps"]
+    missed = s1["missed_deadlines"] - s0["missed_deadlines"]
+    arms = (st.get("summary") or {}).get("arms", {})
+    return {
+        "state": st["state"],
+        "scenarios": st["scenarios"],
+        "arms": len(st["arms"]),
+        "duration_s": st["duration"],
+        "flights_done": st["progress"]["done"],
+        "flights": st["progress"]["total"],
+        "wall_s": round(t1 - t0, 1),
+        "steps": steps,
+        "missed_deadlines": missed,
+        "missed_fraction": round(missed / max(steps, 1), 4),
+        "inside_bound_fraction": {k: a["inside_bound_fraction"] for k, a in arms.items()},
+    }
+
+
 async def _bench(
     url: str,
     *,
@@ -171,6 +211,7 @@ async def _bench(
     twin: str | None = None,
     pid: int | None = None,
     trace_seconds: float | None = None,
+    campaign: dict | None = None,
 ) -> dict:
     lat: dict[str, list] = {"state": [], "traces": [], "toggle": []}
     errors: list[str] = []
@@ -203,7 +244,9 @@ async def _bench(
             ]
         if pid is not None:
             runs.append(_sample_rss(pid, rss, end))
-        await asyncio.gather(*runs)
+        if campaign is not None:
+            runs.append(_follow_campaign(c, campaign, end))
+        done = await asyncio.gather(*runs)
         s1, w1 = (await c.get("/state")).json(), time.perf_counter()
         twin_state = s1.get("twin")
     steps = s1["steps"] - s0["steps"]
@@ -228,6 +271,7 @@ async def _bench(
     return {
         "mix": mix,
         "twin": twin,
+        "campaign": done[-1] if campaign is not None else None,
         "twin_alive": None if twin_state is None else twin_state["alive"],
         "resets_after_leaving_domain": len(recoveries),
         "memory": memory,
@@ -257,6 +301,16 @@ async def _bench(
     }
 
 
+def _read_document(path: str) -> dict:
+    import yaml
+
+    text = open(path).read()
+    doc = yaml.safe_load(text) if path.endswith((".yaml", ".yml")) else json.loads(text)
+    if not isinstance(doc, dict):
+        raise ValueError(f"{path} is not a mapping of fields")
+    return doc
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m server.loadbench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--clients", type=int, default=50)
@@ -271,12 +325,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--trace-seconds", type=float, default=None, help="the started service's trace ring (serve --trace-seconds), to see it fill"
     )
+    ap.add_argument("--campaign", metavar="FILE", default=None, help="post this campaign document (YAML or JSON) as the load starts")
+    ap.add_argument("--campaign-scenarios", type=int, default=None, metavar="N", help="the campaign's N instead of the document's")
     ap.add_argument(
         "--nice", type=int, default=10, help="niceness of the load generator itself (the served process keeps its own)"
     )
     args = ap.parse_args(argv)
     if not (1 <= args.clients <= 1000 and 0 < args.duration <= 3600 and args.interval > 0 and args.toggle_every > 0):
         ap.error("clients 1..1000, duration (0, 3600], interval and toggle-every > 0")
+    campaign = None
+    if args.campaign is not None:
+        try:
+            campaign = _read_document(args.campaign)
+        except (OSError, ValueError) as e:
+            ap.error(f"--campaign: {e}")
+        if args.campaign_scenarios is not None:
+            campaign["scenarios"] = args.campaign_scenarios
     proc = None
     url = args.url
     if url is None:
@@ -300,6 +364,7 @@ def main(argv: list[str] | None = None) -> int:
                 twin=args.twin,
                 pid=None if proc is None else proc.pid,
                 trace_seconds=args.trace_seconds,
+                campaign=campaign,
             )
         )
     finally:
@@ -321,6 +386,12 @@ def main(argv: list[str] | None = None) -> int:
     if res["memory"]:
         m = res["memory"]
         print(f"RSS {m['rss_start_mb']} MB at the start, {m['rss_when_ring_full_mb']} MB once the ring was full, {m['rss_end_mb']} MB at the end")
+    if (cp := res["campaign"]) is not None:
+        print(
+            f"campaign ({cp['scenarios']} scenarios x {cp['arms']} arms x {cp['duration_s']:g} s): {cp['state']},"
+            f" {cp['flights_done']} / {cp['flights']} flights in {cp['wall_s']} s; missed deadlines while it flew"
+            f" {cp['missed_deadlines']} of {cp['steps']} steps ({100 * cp['missed_fraction']:.2f} %)"
+        )
     if args.mix == "mixed":
         print(f"{lat['downloads']} full downloads: p99 {lat['download_p99']} ms, max {lat['download_max']} ms")
         ok = (
