@@ -17,7 +17,7 @@ from viser import uplot
 from sim_core.assets import campaigns_dir
 from sim_core.campaign.results import HI, LO
 
-from server.campaign_jobs import LIMITS, Busy, Campaigns, CampaignRequest, Job, Refused
+from server.campaign_jobs import LIMITS, Busy, CampaignRequest, Campaigns, Job
 
 EXAMPLE = campaigns_dir() / "figure8_ude.yaml"
 PANEL_SCENARIOS = (8, 4096, 256)  # min, max, initial
@@ -59,7 +59,7 @@ class CampaignPanel:
                     return
                 try:
                     action()
-                except (Busy, Refused, ValidationError, KeyError) as e:
+                except (Busy, ValueError, KeyError) as e:  # Refused and ValidationError are ValueErrors
                     event.client.add_notification("Refused", _one_line(e), color="red", auto_close_seconds=6.0)
 
             handle.on_click(cb)
