@@ -284,7 +284,8 @@ class Campaigns:
         job.watcher.start()
 
     def _watch(self, job: Job) -> None:
-        """Read the worker's reports until its last one (or its end), then settle the job."""
+        """Read the worker's reports until its last one (or its end), settle the job, and reap
+        the worker: this thread is the one that waits for it."""
         kind, value = "exited", None
         while True:
             try:
@@ -300,18 +301,19 @@ class Campaigns:
                         job.state = "running"
             else:
                 break
-        job.process.join(self.limits.stop_timeout_s)
+        if kind == "exited":
+            job.process.join()  # it ended without a word: its exit code says how
         summary = self._summary(job) if kind == "done" else None
         with self._lock:
-            if job.state not in ACTIVE:  # cancelled meanwhile
-                return
-            job.finished = time.time()
-            if kind == "done" and summary is not None:
-                job.state, job.summary = "done", summary
-            else:
-                job.state = "failed"
-                code = job.process.exitcode
-                job.error = value if kind == "failed" else f"the worker process ended (exit code {code}) before finishing"
+            if job.state in ACTIVE:  # not cancelled meanwhile
+                job.finished = time.time()
+                if summary is not None:
+                    job.summary, job.state = summary, "done"  # in this order: done has a summary
+                else:
+                    job.state = "failed"
+                    code = job.process.exitcode
+                    job.error = value if kind == "failed" else f"the worker process ended (exit code {code}) before finishing"
+        job.process.join()
 
     def _summary(self, job: Job) -> dict | None:
         try:
@@ -321,17 +323,16 @@ class Campaigns:
             return None
 
     def _stop(self, job: Job) -> None:
-        """End the worker (terminate, then kill) and reap it, so that no zombie is left."""
+        """End the worker (terminate, then kill) and wait until its watcher has reaped it, so
+        that no zombie is left."""
         p = job.process
         if p is None:
             return
-        if p.is_alive():
-            p.terminate()
-        if job.watcher is not None:
-            job.watcher.join(self.limits.stop_timeout_s + 1.0)  # it reaps the worker as it ends
-        if p.is_alive():
+        p.terminate()  # a no-op once it has ended
+        job.watcher.join(self.limits.stop_timeout_s)
+        if job.watcher.is_alive():
             p.kill()
-        p.join()
+            job.watcher.join()
         job.conn.close()
         p.close()
         job.process = None

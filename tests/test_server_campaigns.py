@@ -150,7 +150,7 @@ def test_a_campaign_flies_to_done_and_serves_its_table(svc, api):
     assert set(arms) == {"UDE on", "UDE off"}
     for a in arms.values():
         assert a["scenarios"] == 8 and 0.0 <= a["inside_bound_fraction"] <= 1.0
-    assert not is_our_child(pid)
+    wait_until(lambda: not is_our_child(pid), timeout=60, what="the finished worker to be reaped")
 
     table = pq.read_table(io.BytesIO((res := api.get(st["results"])).content)).to_pydict()
     assert res.headers["content-type"] == "application/vnd.apache.parquet"
