@@ -68,7 +68,10 @@ def _compiled_loop(params, model, trajectory: str, warnings: list[str]) -> Close
 
 
 class Service:
-    """One simulation served over REST (api_port) and viser (viser_port); 0 picks free ports."""
+    """One simulation served over REST (api_port) and viser (viser_port); 0 picks free ports.
+
+    Its campaigns fly in spawned processes, which import the main module again: a script that
+    starts a Service does so under ``if __name__ == "__main__":``."""
 
     def __init__(
         self,

@@ -167,8 +167,7 @@ def test_a_campaign_flies_to_done_and_serves_its_table(svc, api):
 def test_delete_cancels_a_running_campaign(svc, api):
     r = api.post("/campaigns", json=LONG)
     loc, job = r.headers["location"], svc.campaigns.get(r.json()["id"])
-    wait_until(lambda: job.steps_done > 0, timeout=DONE_TIMEOUT_S, what="the first flown steps")
-    assert api.get(loc).json()["state"] == "running"
+    wait_state(api, loc, ("running",))  # the worker has read the document: it is flying
     assert api.delete(loc).json()["state"] == "cancelled"
     assert not is_our_child(job.pid) and not job.folder.exists()
 
