@@ -26,8 +26,10 @@ from sim_core.params import error_line
 from sim_core.recording import to_npz
 from sim_core.traces import SIGNALS
 
+from server import campaigns as campaign_routes
 from server import checkpoints as ckpt
 from server import export, scenarios
+from server.campaign_jobs import Campaigns
 from server.encode import TraceBodies
 from server.runner import Conflict, LoopNotRunning, Published, Runner, RunStatus
 from server.schemas import (
@@ -115,8 +117,10 @@ _TRACES_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
-def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
-    """The API of one running service."""
+def create_app(runner: Runner, *, models_dir: Path, campaigns: Campaigns | None = None) -> FastAPI:
+    """The API of one running service; ``campaigns`` serves /campaigns (the owner closes it; one
+    of its own, for an app that starts none, when omitted)."""
+    campaigns = campaigns or Campaigns(models_dir)
     bodies = TraceBodies()
     app = FastAPI(
         title="slungsim live service",
@@ -376,7 +380,9 @@ def create_app(runner: Runner, *, models_dir: Path) -> FastAPI:
         else:
             body, media, name = to_npz(doc, traces), "application/octet-stream", "recording.npz"
         return Response(body, media_type=media, headers={"content-disposition": f'attachment; filename="{name}"'})
+
     app.include_router(export.router(runner))
+    app.include_router(campaign_routes.router(campaigns))
 
     for route in app.routes:
         if isinstance(route, APIRoute) and route.methods & {"POST", "DELETE"}:
