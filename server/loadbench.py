@@ -8,9 +8,11 @@ then clears), swap the checkpoint by name, toggle the UDE, or download the whole
 (JSON or CSV) every 5-15 s. --twin forks a twin before the load starts (another checkpoint,
 or the UDE off) so that the loop steps two systems. --campaign FILE posts that Monte-Carlo
 campaign as the load starts (--campaign-scenarios N to change its N) and reports its wall time
-and the loop's missed deadlines while it flew.
+and the loop's missed deadlines while it flew. --scenario NAME flies that shipped scenario (its
+timeline of pushes, winds and swaps) while the clients load the service.
 
     python -m server.loadbench --clients 20 --duration 300 --campaign campaigns/figure8_ude.yaml --campaign-scenarios 256
+    python -m server.loadbench --clients 50 --duration 55 --scenario dryden_turbulence
 
 Starts its own ``serve`` process on free ports (or targets --url) and runs the clients at a
 lower priority than the server (--nice), then prints the loop's real-time factor and missed
@@ -212,6 +214,7 @@ async def _bench(
     pid: int | None = None,
     trace_seconds: float | None = None,
     campaign: dict | None = None,
+    scenario: str | None = None,
 ) -> dict:
     lat: dict[str, list] = {"state": [], "traces": [], "toggle": []}
     errors: list[str] = []
@@ -222,6 +225,8 @@ async def _bench(
         active = (await c.get("/checkpoints")).json()["active"]["name"]
         await c.delete("/twin")
         await c.post("/reset", json={})
+        if scenario is not None:  # it flies its timeline while the load runs (and pauses at its end)
+            (await c.post("/scenario", json={"name": scenario})).raise_for_status()
         if twin is not None:
             other = next((n for n in names if n != active), active)
             variant = {"checkpoint": other} if twin == "checkpoint" else {"ude_enabled": False}
@@ -325,6 +330,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--trace-seconds", type=float, default=None, help="the started service's trace ring (serve --trace-seconds), to see it fill"
     )
+    ap.add_argument(
+        "--scenario", metavar="NAME", default=None, help="fly this shipped scenario (GET /scenarios) under the load; keep --duration within its own"
+    )
     ap.add_argument("--campaign", metavar="FILE", default=None, help="post this campaign document (YAML or JSON) as the load starts")
     ap.add_argument("--campaign-scenarios", type=int, default=None, metavar="N", help="the campaign's N instead of the document's")
     ap.add_argument(
@@ -365,6 +373,7 @@ def main(argv: list[str] | None = None) -> int:
                 pid=None if proc is None else proc.pid,
                 trace_seconds=args.trace_seconds,
                 campaign=campaign,
+                scenario=args.scenario,
             )
         )
     finally:
