@@ -23,7 +23,7 @@ from starlette.routing import Match
 
 from sim_core.ccm.checkpoint import MAX_CHECKPOINT_BYTES, CheckpointError
 from sim_core.disturbance import ForceDisturbance, WindDisturbance
-from sim_core.traces import SIGNALS
+from sim_core.traces import CERTIFICATE_SIGNALS, SIGNALS as STEP_SIGNALS
 
 from server import checkpoints as ckpt
 from server.encode import TraceBodies
@@ -54,6 +54,7 @@ from server.schemas import (
 )
 
 DEFAULT_SIGNALS = ("payload_error", "ude_T_err", "ude_perp_err")
+SIGNALS = {**STEP_SIGNALS, **CERTIFICATE_SIGNALS}  # what /traces serves
 _JSON_BODY_MAX = 64 * 1024
 _INLINE_ROWS = 1_000
 _MULTIPART_OVERHEAD = 64 * 1024
@@ -84,7 +85,12 @@ _NOT_RUNNING = {"description": "the sim loop is not running or did not answer", 
 _INVALID = {"description": "Validation Error", "content": {"application/json": {"schema": _VALIDATION}}}
 _TRACES_RESPONSES: dict[int | str, dict[str, Any]] = {
     200: {
-        "description": "t (strictly increasing) and one array per signal; CSV with format=csv",
+        "description": (
+            "t (strictly increasing) and one array per signal; CSV with format=csv. ccm_max_eig and"
+            " ccm_energy hold a value only at the steps the certificate monitor evaluated (about 10 a"
+            " second, and none with serve --no-monitor or on run=twin): null in JSON, nan in CSV at the"
+            " others, and at the newest evaluated step until its evaluation (a few ms) is done"
+        ),
         "content": {
             "application/json": {"schema": {"type": "object", "additionalProperties": {"type": "array"}}},
             "text/csv": {"schema": {"type": "string"}},

@@ -23,6 +23,7 @@ from sim_core.params import preset as make_preset
 
 from server import checkpoints as ckpt
 from server.api import create_app
+from server.monitor import LiveMonitor
 from server.runner import TRACE_CAPACITY, Runner
 from server.scene import Scene
 
@@ -67,7 +68,8 @@ def _compiled_loop(params, model, trajectory: str, warnings: list[str]) -> Close
 
 
 class Service:
-    """One simulation served over REST (api_port) and viser (viser_port); 0 picks free ports."""
+    """One simulation served over REST (api_port) and viser (viser_port); 0 picks free ports.
+    monitor: evaluate the contraction certificate along the run (``server.monitor``)."""
 
     def __init__(
         self,
@@ -82,6 +84,7 @@ class Service:
         speed: float = 1.0,
         compile: bool = False,
         trace_seconds: float = TRACE_CAPACITY / 100,
+        monitor: bool = True,
     ) -> None:
         models_dir = assets.models_dir() if models_dir is None else models_dir
         self.host, self.models_dir = host, models_dir
@@ -97,7 +100,10 @@ class Service:
         if not 1 <= trace_seconds <= 3600:
             raise ValueError(f"trace_seconds {trace_seconds} outside [1, 3600]")
         capacity = int(round(trace_seconds / params.dt))
-        self.runner = Runner(loop, checkpoint=info, speed=speed, trace_capacity=capacity, warnings=tuple(warnings))
+        watch = LiveMonitor(model, params) if monitor else None
+        self.runner = Runner(
+            loop, checkpoint=info, speed=speed, trace_capacity=capacity, warnings=tuple(warnings), monitor=watch
+        )
         self._api_port, self._viser_port = api_port, viser_port
         self.viser: viser.ViserServer | None = None
         self.scene: Scene | None = None

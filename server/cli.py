@@ -51,6 +51,15 @@ def add_parsers(subparsers) -> None:
         default=600.0,
         help="sim seconds the trace ring keeps (1-3600, default 600: 10 min at 100 Hz); a twin keeps as many",
     )
+    p.add_argument(
+        "--monitor",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help=(
+            "evaluate the contraction certificate of the flown steps about 10 times a second (default;"
+            " GET /state's monitor, the ccm_max_eig and ccm_energy traces, the scene's certificate chart)"
+        ),
+    )
     p.set_defaults(func=_serve)
 
 
@@ -69,4 +78,5 @@ def _serve(args: argparse.Namespace) -> int:
         preset=args.preset,
         compile=args.compile,
         trace_seconds=args.trace_seconds,
+        monitor=args.monitor,
     )

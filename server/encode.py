@@ -65,7 +65,8 @@ def csv_chunks(data: dict[str, np.ndarray], names: list[str], *, rows: int = CHU
 class TraceBodies:
     """Trace bodies of a live ring, with each whole block of ``rows`` rows encoded once.
 
-    A row of the ring never changes once written, until the ring overwrites it, so the text of
+    A row of the ring never changes once settled (``Traces.settled``: written, with any late
+    signals filled in), until the ring overwrites it, so the text of
     a block of finished rows can be kept and reused by every later download: a full download
     then costs joining cached pieces plus encoding the newest, unfinished block. JSON pieces
     are kept per signal (any request's signal list reuses them), CSV pieces per list of
@@ -82,7 +83,7 @@ class TraceBodies:
     def plan(self, store, *, since: float | None, names: list[str], format: str) -> list[tuple]:
         """Run under the ring's lock: which rows the body holds, each block's cached text or a
         copy of its rows (so the body is one consistent view even as the ring moves on)."""
-        K, count, cap = self.rows, store.count, store.capacity
+        K, count, cap, settled = self.rows, store.count, store.capacity, store.settled
         first = max(0, count - cap)
         a = first
         if since is not None and count > first:
@@ -100,7 +101,8 @@ class TraceBodies:
             lo = a
             while lo < count:
                 hi = min(count, (lo // K + 1) * K)
-                block, whole = lo // K, hi - lo == K
+                # a block with a row still awaiting its late signals is encoded, not kept
+                block, whole = lo // K, hi - lo == K and hi <= settled
                 pieces = ["t", *names] if format == "json" else [tuple(names)]
                 cached = {p: cache.get((p, block)) for p in pieces} if whole else {}
                 missing = [p for p in pieces if cached.get(p) is None]

@@ -23,8 +23,10 @@ from sim_core.ccm.model import CCMModel
 from sim_core.closed_loop import ClosedLoop
 from sim_core.disturbance import Disturbance
 from sim_core.params import DisturbanceParams
-from sim_core.traces import Traces
+from sim_core.traces import CERTIFICATE_SIGNALS, Traces
 from sim_core.twin import Lockstep, fork, prepare
+
+from server.monitor import LiveMonitor, MonitorStatus
 
 T = TypeVar("T")
 
@@ -89,6 +91,7 @@ class RunStatus(BaseModel):
     ude_enabled: bool
     checkpoint: CheckpointInfo
     warnings: tuple[str, ...]
+    monitor: MonitorStatus | None = Field(None, description="the live contraction certificate; None when it is off")
 
 
 @dataclass(frozen=True)
@@ -138,7 +141,8 @@ class Runner:
     """Steps ``loop`` at dt against the wall clock in its own thread.
 
     speed: sim seconds per wall second. max_lag_s: past this much delay the loop stops
-    trying to catch up and restarts its clock (counted in ``lag_resets``).
+    trying to catch up and restarts its clock (counted in ``lag_resets``). monitor: evaluates
+    the contraction certificate of the main run's steps (``server.monitor``).
     """
 
     def __init__(
@@ -150,11 +154,13 @@ class Runner:
         trace_capacity: int = TRACE_CAPACITY,
         max_lag_s: float = 0.5,
         warnings: tuple[str, ...] = (),
+        monitor: LiveMonitor | None = None,
     ) -> None:
         self._loop = loop
+        self._monitor = monitor
         self._checkpoint = checkpoint
         self._trace_capacity = trace_capacity
-        self._traces = Traces(trace_capacity, loop.batch)
+        self._traces = self._ring()
         self._trace_lock = threading.Lock()
         self._commands: queue.Queue[tuple[Callable[[], Any], Future]] = queue.Queue()
         self._stop = threading.Event()
@@ -175,9 +181,15 @@ class Runner:
         self._twin_id = 0
         self.latest = self._publish()
 
+    def _ring(self) -> Traces:
+        # the certificate's columns in every ring: NaN in a twin's, which the monitor does not watch
+        return Traces(self._trace_capacity, self._loop.batch, late=CERTIFICATE_SIGNALS)
+
     # ----- lifecycle -----
 
     def start(self) -> None:
+        if self._monitor is not None:
+            self._monitor.start(self._trace_lock)
         self._thread = threading.Thread(target=self._run, name="slungsim-sim", daemon=True)
         self._thread.start()
 
@@ -185,6 +197,8 @@ class Runner:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout)
+        if self._monitor is not None:
+            self._monitor.stop()
         # Whoever still waits on a command gets an answer instead of a hang.
         while True:
             try:
@@ -269,8 +283,8 @@ class Runner:
     def reset(self, *, trajectory: str | None = None, seed: int | None = None, x0: list[float] | None = None) -> None:
         """Start over at t = 0, unpaused, with the added disturbances cleared and fresh traces."""
         x = None if x0 is None else torch.tensor(x0, dtype=torch.float64)
-        traces = Traces(self._trace_capacity, self._loop.batch)  # allocated outside the sim thread
-        twin_traces = Traces(self._trace_capacity, self._loop.batch) if self._twin is not None else None
+        traces = self._ring()  # allocated outside the sim thread
+        twin_traces = self._ring() if self._twin is not None else None
 
         def do() -> None:
             self._loop.reset(trajectory=trajectory, seed=seed, x0=x)  # ValueError: nothing changed
@@ -279,10 +293,12 @@ class Runner:
                 self._traces = traces
                 if self._twin is not None:  # the twin starts over with the main run, variant kept
                     self._twin.resync()
-                    self._twin_traces = twin_traces or Traces(self._trace_capacity, self._loop.batch)
+                    self._twin_traces = twin_traces or self._ring()
                     self._twin_info = self._twin_info.model_copy(update={"forked_at_t": 0.0})
                     self._twin_id += 1
             self._paused, self._failure = False, None
+            if self._monitor is not None:
+                self._monitor.restart()
             self._run_id += 1
             self._clock.rebase(time.perf_counter())
 
@@ -299,9 +315,13 @@ class Runner:
         self.call(self._loop.disturbances.clear)
 
     def set_model(self, model: CCMModel, info: CheckpointInfo) -> None:
+        watched = None if self._monitor is None else self._monitor.prepare(model)  # a copy: not in the sim thread
+
         def do() -> None:
             self._loop.set_model(model)
             self._checkpoint = info
+            if watched is not None:
+                self._monitor.use(watched)
 
         self.call(do)
 
@@ -327,7 +347,7 @@ class Runner:
             variant["attitude"] = attitude
         # built here, in the caller's thread: a compiled attitude variant builds its own step
         prepared = prepare(self._loop, model=model, attitude=attitude)
-        traces = Traces(self._trace_capacity, self._loop.batch)
+        traces = self._ring()
 
         def do() -> TwinInfo:
             self._check_can_fly()
@@ -407,6 +427,8 @@ class Runner:
             self._traces.append(rec)
             if twin_rec is not None:
                 self._twin_traces.append(twin_rec)
+            if self._monitor is not None:
+                self._monitor.offer(self._loop, rec, self._traces, self._clock.period)
         t1 = time.perf_counter()
         c = self._clock
         c.n += 1
@@ -476,6 +498,7 @@ class Runner:
             checkpoint=self._checkpoint,
             reason=self._failure or s.reason[0],
             warnings=tuple(warnings),
+            monitor=None if self._monitor is None else self._monitor.status(now),
         )
         self._version += 1
         return Published(

@@ -20,6 +20,7 @@ from sim_core.disturbance import WindDisturbance
 from sim_core.reference import OMEGA, TRAJECTORIES, payload_path
 
 from server import checkpoints as ckpt
+from server.monitor_panel import MonitorPanel, status_line
 from server.runner import Conflict, LoopNotRunning, Published, Runner
 
 ASSETS = web_assets_dir()
@@ -167,6 +168,7 @@ class Scene:
             self._trajectory = p.status.trajectory
             self.ref_path.points = reference_segments(self._trajectory)
         trail_grew = self._extend_trail(p, payload)
+        trail_colors = self.monitor_panel.trail_colors(p, len(self._trail)) if trail_grew else None
         with self.server.atomic():  # a browser never sees drones moved but cables not
             self.payload.position = payload
             self.ref_point.position = np.asarray(s["payload_ref"])
@@ -180,6 +182,8 @@ class Scene:
             if trail_grew and len(self._trail) > 1:
                 pts = np.asarray(self._trail)
                 self.trail.points = np.stack([pts[:-1], pts[1:]], 1)
+                if trail_colors is not None:  # by the certificate's margin
+                    self.trail.colors = trail_colors
             if self.domain_label.visible == s["alive"]:  # only on change: it rarely does
                 self.domain_label.text = f"left the domain: {s['reason']}" if not s["alive"] else ""
                 self.domain_label.visible = not s["alive"]
@@ -267,6 +271,7 @@ class Scene:
         self.charts_folder = gui.add_folder("Charts")
         self.err_chart = self.ude_chart = None
         self._make_charts(twin=False)
+        self.monitor_panel = MonitorPanel(gui, self.runner)
         self._wire()
 
     def _make_charts(self, *, twin: bool) -> None:
@@ -369,6 +374,7 @@ class Scene:
         if (p.twin is not None) != self._charts_twin:
             self._make_charts(twin=p.twin is not None)
         self._update_charts(twin=p.twin is not None)
+        self.monitor_panel.update(p)
 
     def _sync(self, key: str, value, apply) -> None:
         if self._synced.get(key, _UNSET) != value:
@@ -411,6 +417,7 @@ def status_markdown(p: Published) -> str:
     lines = [
         f"**t = {st.t:.2f} s** · {st.state} · RTF {st.rtf:.2f}× (speed {st.speed:g}×)",
         f"missed deadlines {st.missed_deadlines} / {st.steps} steps · step {st.step_ms:.1f} ms",
+        *status_line(st),
         f"checkpoint `{st.checkpoint.name}` · UDE **{'on' if st.ude_enabled else 'off'}**"
         f" · {st.preset} · {st.trajectory}",
     ]

@@ -2,6 +2,8 @@
 ring, by the live service.
 
 Signals (per scenario, per step) and their trailing shapes are listed once in ``SIGNALS``.
+A ring may carry late signals too (``CERTIFICATE_SIGNALS`` in the live service): NaN when a row
+is appended, filled in afterwards for the rows that get them (``hold`` / ``fill``).
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ SIGNALS: dict[str, tuple[int, ...]] = {
     "ude_T_err": (),
     "ude_perp_err": (3,),
 }
+# the live contraction certificate: filled in by the service's monitor, a few steps late
+CERTIFICATE_SIGNALS: dict[str, tuple[int, ...]] = {"ccm_max_eig": (), "ccm_energy": ()}
 
 
 def record_row(rec) -> dict[str, torch.Tensor]:
@@ -44,13 +48,18 @@ def record_row(rec) -> dict[str, torch.Tensor]:
 
 
 class Traces:
-    """Time series of a run of B scenarios, up to ``capacity`` steps (oldest dropped past it)."""
+    """Time series of a run of B scenarios, up to ``capacity`` steps (oldest dropped past it).
 
-    def __init__(self, capacity: int, batch: int) -> None:
+    late: signals name -> trailing shape that ``append`` leaves NaN and ``fill`` writes later.
+    """
+
+    def __init__(self, capacity: int, batch: int, *, late: dict[str, tuple[int, ...]] | None = None) -> None:
         self.capacity, self.batch = capacity, batch
         self.t = np.full(capacity, np.nan)
-        self.data = {k: np.full((capacity, batch, *s), np.nan) for k, s in SIGNALS.items()}
+        self.late = dict(late or {})
+        self.data = {k: np.full((capacity, batch, *s), np.nan) for k, s in {**SIGNALS, **self.late}.items()}
         self.count = 0  # total appended
+        self._held: set[int] = set()  # rows whose late signals are still to come
         self.alive: torch.Tensor | None = None
         self.reason: list[str | None] = []
 
@@ -59,7 +68,28 @@ class Traces:
         self.t[j] = rec.t
         for k, v in record_row(rec).items():
             self.data[k][j] = v.detach().cpu().numpy()
+        for k in self.late:  # a reused slot must not show an old row's values
+            self.data[k][j] = np.nan
         self.count += 1
+
+    def hold(self) -> int:
+        """Mark the newest row as awaiting its late signals; returns its index (for ``fill``)."""
+        row = self.count - 1
+        self._held.add(row)
+        return row
+
+    def fill(self, row: int, values: dict[str, np.ndarray]) -> None:
+        """Write late signals (each (B, *shape)) into a held row, unless the ring overwrote it
+        meanwhile, and release it; an empty dict releases it with its NaNs."""
+        if row >= self.count - self.capacity:
+            for k, v in values.items():
+                self.data[k][row % self.capacity] = v
+        self._held.discard(row)
+
+    @property
+    def settled(self) -> int:
+        """Rows before this index never change again (until overwritten): none is held."""
+        return min(self._held, default=self.count)
 
     def _order(self) -> np.ndarray:
         n = min(self.count, self.capacity)
@@ -67,12 +97,13 @@ class Traces:
         return (np.arange(start, self.count) % self.capacity).astype(np.int64)
 
     def arrays(self, *, since: float | None = None, signals: list[str] | None = None) -> dict[str, np.ndarray]:
-        """Time-ordered arrays: t (N,) and each signal (N, B, *shape); t > since when given."""
+        """Time-ordered arrays: t (N,) and each signal (N, B, *shape); t > since when given.
+        signals: default every one, late ones included."""
         idx = self._order()
         if since is not None:
             idx = idx[self.t[idx] > since]
         out = {"t": self.t[idx]}
-        for k in signals or list(SIGNALS):
+        for k in signals or list(self.data):
             out[k] = self.data[k][idx]
         return out
 

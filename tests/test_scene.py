@@ -165,7 +165,7 @@ def test_gui_panel_and_ude_switch(svc):
                         ("GuiButtonMessage", "Reset"), ("GuiButtonMessage", "Gust"),
                         ("GuiSliderMessage", "Speed"), ("GuiSliderMessage", "Wind [m/s]")]:
         _gui(msgs, kind, label)
-    assert sum(m["type"] == "GuiUplotMessage" for _, m in msgs) == 2
+    assert sum(m["type"] == "GuiUplotMessage" for _, m in msgs) == 3  # the errors, the UDE, the certificate
     assert any(m["type"] == "GuiMarkdownMessage" for _, m in msgs)
     # A client flips the switch: the sim follows, the API reports it.
     listen(svc, 0.5, send=[{"type": "GuiUpdateMessage", "uuid": ude["uuid"], "updates": {"value": False}}])
@@ -184,6 +184,22 @@ def test_status_line_reports_the_loop(svc):
     text = contents[-1]
     for words in ("t = ", "RTF", "missed deadlines", "acc2026_authors.pt", "UDE"):
         assert words in text, text
+
+
+def test_the_certificate_colours_the_trail_and_reaches_the_status_line(svc):
+    """The shipped fallback (the authors' networks) fails the contraction condition along its flight."""
+    from server.monitor_panel import FAILS
+
+    api = httpx.Client(base_url=svc.api_url, timeout=10)
+    api.post("/reset", json={"trajectory": "figure8"}).raise_for_status()
+    wait_until(lambda: api.get("/state").json()["monitor"]["violations"] >= 3, timeout=60, what="3 violations")
+    msgs = listen(svc, 1.5)[0]
+    colours = updates(msgs, "SceneNodeUpdateMessage", "/payload_trail", "colors")
+    assert colours, "the trail was never coloured"
+    last = colours[-1][1].reshape(-1, 2, 3)
+    assert (last[-3:] == FAILS).all(), last[-3:]  # the newest segments: laid after a violation
+    text = [m["updates"]["_markdown"] for _, m in msgs if m["type"] == "GuiUpdateMessage" and "_markdown" in m["updates"]][-1]
+    assert "certificate: max eig +" in text and "violations" in text, text
 
 
 def test_gui_controls_drive_the_sim(svc):

@@ -1,0 +1,162 @@
+"""The live certificate monitor: the certifier's numbers at the flown steps, in /state and /traces."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import httpx
+import numpy as np
+import pytest
+import torch
+
+from sim_core.ccm import DEFAULT_CHECKPOINT
+from sim_core.ccm.monitor import certificate, flown_model
+from sim_core.closed_loop import ClosedLoop
+from sim_core.params import preset
+from sim_core.reference import reference_feedforward
+from sim_core.traces import CERTIFICATE_SIGNALS, Traces
+from slungsim.cli import main as slungsim
+
+from server import checkpoints as ckpt
+from server.app import Service
+from server.encode import TraceBodies
+from server.monitor import LiveMonitor
+from server.runner import Runner
+from server.testing import models_copy, wait_until
+
+PARAMS = preset("paper")
+CCM = list(CERTIFICATE_SIGNALS)
+needs_default = pytest.mark.skipif(not DEFAULT_CHECKPOINT.is_file(), reason="no shipped default checkpoint")
+
+
+def _no_nan(text: str):
+    def refuse(name: str):
+        raise AssertionError(f"{name} in a JSON body")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def _recomputed(model, d: dict, trajectory: str):
+    """certificate() at the rows' x, x* and the feed-forward k*(t) of the trajectory."""
+    k = reference_feedforward(trajectory, torch.as_tensor(d["t"]), PARAMS.physical)
+    c = PARAMS.controller
+    return certificate(flown_model(model, f_b=c.f_b, a=c.a), torch.as_tensor(d["x"]), torch.as_tensor(d["x_ref"]), k)
+
+
+@needs_default
+def test_live_numbers_are_the_certifiers_at_the_flown_steps_and_follow_a_swap():
+    default, default_info = ckpt.load_named(ckpt.MODELS_DIR, DEFAULT_CHECKPOINT.name)
+    authors, authors_info = ckpt.load_named(ckpt.MODELS_DIR, ckpt.FALLBACK_NAME)
+    r = Runner(ClosedLoop(PARAMS, default, trajectory="figure8"), checkpoint=default_info, monitor=LiveMonitor(default, PARAMS))
+    r.start()
+    try:
+        wait_until(lambda: r.latest.status.monitor.evaluations >= 4, timeout=60, what="4 evaluations")
+        r.pause()  # swapped while paused: the steps from t_swap on fly the authors' networks
+        r.set_model(authors, authors_info)
+        t_swap = r.latest.status.t
+        r.resume()
+        wait_until(lambda: (r.latest.status.monitor.t or 0) >= t_swap + 0.3, timeout=60, what="evaluations after the swap")
+        r.pause()
+        wait_until(lambda: r.with_traces(lambda st: st.settled == st.count), timeout=5, what="the last evaluation")
+        m = r.latest.status.monitor
+        d = r.traces(since=None, signals=["x", "x_ref", *CCM])
+    finally:
+        r.stop()
+    done = np.isfinite(d["ccm_max_eig"])
+    steps = np.round(d["t"] / PARAMS.dt).astype(int)
+    assert m.every_steps == 10 and (steps[done] % 10 == 0).all()
+    assert done.sum() == m.evaluations and np.isnan(d["ccm_energy"][~done]).all()
+    before, after = done & (d["t"] < t_swap), done & (d["t"] >= t_swap)
+    for model, rows in ((default, before), (authors, after)):
+        sub = {k: v[rows] for k, v in d.items()}
+        ref = _recomputed(model, sub, "figure8")
+        np.testing.assert_allclose(sub["ccm_max_eig"], ref.max_eig.numpy(), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(sub["ccm_energy"], ref.energy.numpy(), rtol=1e-10, atol=1e-15)
+    # the shipped default certifies the figure-8 start; the authors' networks do not (f_b = 3)
+    assert (d["ccm_max_eig"][before] < 0).all() and (d["ccm_max_eig"][after] > 0).all()
+    assert m.violations == after.sum() > 0
+    last = np.flatnonzero(done)[-1]
+    assert (m.t, m.ccm_max_eig, m.ccm_energy) == (d["t"][last], d["ccm_max_eig"][last], d["ccm_energy"][last])
+
+
+def test_a_held_row_is_filled_late_and_its_block_is_not_cached():
+    from sim_core.closed_loop import StepRecord
+
+    ring = Traces(4, 1, late=CERTIFICATE_SIGNALS)
+    z = torch.zeros
+
+    def rec(t):
+        return StepRecord(t, z(1, 18), z(1, 18), z(1, 9), z(1, 9), z(1, 9), z(1, 12), z(1, 3, 4), z(1, 3, 3), z(1, 3), z(1, 3, 3), z(1), z(1, 3))
+
+    bodies = TraceBodies(rows=2)
+    ring.append(rec(0.0))
+    row = ring.hold()
+    ring.append(rec(0.01))
+    assert ring.settled == 0 == row
+    first = b"".join(bodies.json(bodies.plan(ring, since=None, names=CCM, format="json"), CCM))
+    assert json.loads(first)["ccm_max_eig"] == [None, None]
+    ring.fill(row, {"ccm_max_eig": np.array([-0.5]), "ccm_energy": np.array([2.0])})
+    assert ring.settled == 2
+    again = json.loads(b"".join(bodies.json(bodies.plan(ring, since=None, names=CCM, format="json"), CCM)))
+    assert again["ccm_max_eig"] == [-0.5, None] and again["ccm_energy"] == [2.0, None]
+    for t in (0.02, 0.03, 0.04, 0.05):  # the ring wraps: a reused slot starts NaN, a late fill of an overwritten row is dropped
+        ring.append(rec(t))
+    ring.fill(row, {"ccm_max_eig": np.array([9.0]), "ccm_energy": np.array([9.0])})
+    assert np.isnan(ring.arrays(signals=CCM)["ccm_max_eig"]).all()
+
+
+@pytest.fixture(scope="module")
+def svc(tmp_path_factory):
+    with Service(api_port=0, viser_port=0, models_dir=models_copy(tmp_path_factory.mktemp("models"))) as s:
+        yield s
+
+
+def test_the_authors_checkpoint_reports_violations_in_state(svc):
+    api = httpx.Client(base_url=svc.api_url, timeout=15.0)
+    api.post("/reset", json={"trajectory": "hover"}).raise_for_status()
+    s = wait_until(lambda: (s := api.get("/state").json())["monitor"]["evaluations"] >= 3 and s, timeout=60, what="3 evaluations")
+    m = s["monitor"]
+    assert s["checkpoint"]["name"] == ckpt.FALLBACK_NAME
+    assert m["violations"] == m["evaluations"] and m["ccm_max_eig"] > 0 and m["ccm_energy"] >= 0
+    assert m["every_steps"] == 10 and m["rate_hz"] > 0 and m["error"] is None
+
+
+def test_traces_serve_the_certificate_in_json_and_csv(svc):
+    api = httpx.Client(base_url=svc.api_url, timeout=15.0)
+    api.post("/reset", json={"trajectory": "figure8"}).raise_for_status()
+    wait_until(lambda: api.get("/state").json()["monitor"]["evaluations"] >= 3, timeout=60, what="3 evaluations")
+    api.post("/pause").raise_for_status()
+    wait_until(lambda: svc.runner.with_traces(lambda st: st.settled == st.count), timeout=5, what="the last evaluation")
+    params = {"signals": "ccm_max_eig,ccm_energy,x"}
+    d = _no_nan(api.get("/traces", params=params).text)
+    eig = np.asarray(d["ccm_max_eig"], dtype=float)  # null -> nan
+    done = np.isfinite(eig)
+    assert len(eig) == len(d["t"]) >= 20 and 3 <= done.sum() < len(eig) and (eig[done] > 0).all()
+    assert [v is None for v in d["ccm_energy"]] == list(~done)
+    csv = api.get("/traces", params={**params, "format": "csv"}).text
+    assert csv.splitlines()[0].startswith("t,ccm_max_eig,ccm_energy,x_0,")
+    rows = np.loadtxt(io.StringIO(csv), delimiter=",", skiprows=1, ndmin=2)
+    # %.10g in CSV; nan where JSON has null
+    np.testing.assert_allclose(rows[:, 1], eig, rtol=1e-9)
+    np.testing.assert_allclose(rows[:, 2], np.asarray(d["ccm_energy"], dtype=float), rtol=1e-9)
+    twin = api.post("/twin", json={"variant": {"ude_enabled": False}})
+    assert twin.status_code == 200, twin.text
+    tw = _no_nan(api.get("/traces", params={"run": "twin", "signals": "ccm_max_eig"}).text)
+    assert all(v is None for v in tw["ccm_max_eig"])  # the monitor watches the main run
+    api.delete("/twin").raise_for_status()
+    api.post("/resume").raise_for_status()
+
+
+def test_no_monitor_turns_it_off(tmp_path, monkeypatch):
+    seen = {}
+    monkeypatch.setattr("server.app.serve", lambda **kw: seen.update(kw) or 0)
+    assert slungsim(["serve", "--no-monitor"]) == 0 and seen["monitor"] is False
+    assert slungsim(["serve"]) == 0 and seen["monitor"] is True
+    with Service(api_port=0, viser_port=0, models_dir=models_copy(tmp_path), monitor=False) as s:
+        api = httpx.Client(base_url=s.api_url, timeout=15.0)
+        wait_until(lambda: api.get("/state").json()["step"] >= 30, timeout=60, what="30 steps")
+        assert api.get("/state").json()["monitor"] is None
+        d = _no_nan(api.get("/traces", params={"signals": "ccm_max_eig,ccm_energy"}).text)
+        assert len(d["t"]) >= 30 and all(v is None for v in d["ccm_max_eig"] + d["ccm_energy"])
+        assert s.scene.monitor_panel.chart is None
