@@ -244,6 +244,12 @@ async def _bench(
         "missed_fraction": round((s1["missed_deadlines"] - s0["missed_deadlines"]) / max(steps, 1), 4),
         "lag_resets": s1["lag_resets"] - s0["lag_resets"],
         "step_ms": round(s1["step_ms"], 2),
+        # the certificate monitor: None when the service runs without it
+        "monitor": None if s1.get("monitor") is None else {
+            "rate_hz": round(s1["monitor"]["rate_hz"], 2),
+            "evaluations": s1["monitor"]["evaluations"],
+            "skipped": s1["monitor"]["skipped"],
+        },
         "latency_ms": {
             "p50": pct(every, 50),
             "p99": pct(every, 99),
@@ -266,6 +272,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--url", default=None, help="API of a running service (default: start one)")
     ap.add_argument("--checkpoint", default=None, help="checkpoint the started service flies (default: serve's)")
     ap.add_argument("--no-compile", action="store_true", help="start the service with the eager step")
+    ap.add_argument("--no-monitor", action="store_true", help="start the service without the certificate monitor")
     ap.add_argument("--mix", choices=("polls", "mixed"), default="polls", help="polls: every client polls and toggles; mixed: roles (see above)")
     ap.add_argument("--twin", choices=("checkpoint", "ude"), default=None, help="fork a twin first: another checkpoint, or the UDE off")
     ap.add_argument(
@@ -281,6 +288,7 @@ def main(argv: list[str] | None = None) -> int:
     url = args.url
     if url is None:
         serve_args = (["--checkpoint", args.checkpoint] if args.checkpoint else []) + (["--no-compile"] if args.no_compile else [])
+        serve_args += ["--no-monitor"] if args.no_monitor else []
         serve_args += ["--trace-seconds", str(args.trace_seconds)] if args.trace_seconds else []
         proc, _, url, _ = spawn_serve(*serve_args, timeout=240)  # the compiled step builds first
         # keep draining its output so a chatty server never blocks on a full pipe
@@ -318,6 +326,9 @@ def main(argv: list[str] | None = None) -> int:
         f" ({100 * res['missed_fraction']:.2f} %), lag resets {res['lag_resets']}"
     )
     print(f"latency p50 {lat['p50']} ms, p99 {lat['p99']} ms, max {lat['max']} ms; polls p99 {lat['poll_p99']} ms")
+    if res["monitor"]:
+        m = res["monitor"]
+        print(f"certificate monitor {m['rate_hz']} Hz at the end, {m['evaluations']} evaluations, {m['skipped']} skipped")
     if res["memory"]:
         m = res["memory"]
         print(f"RSS {m['rss_start_mb']} MB at the start, {m['rss_when_ring_full_mb']} MB once the ring was full, {m['rss_end_mb']} MB at the end")

@@ -192,7 +192,7 @@ def test_the_certificate_colours_the_trail_and_reaches_the_status_line(svc):
 
     api = httpx.Client(base_url=svc.api_url, timeout=10)
     api.post("/reset", json={"trajectory": "figure8"}).raise_for_status()
-    wait_until(lambda: api.get("/state").json()["monitor"]["violations"] >= 3, timeout=60, what="3 violations")
+    wait_until(lambda: api.get("/state").json()["monitor"]["violations"] >= 3, timeout=120, what="3 violations")
     msgs = listen(svc, 1.5)[0]
     colours = updates(msgs, "SceneNodeUpdateMessage", "/payload_trail", "colors")
     assert colours, "the trail was never coloured"

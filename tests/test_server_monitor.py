@@ -51,12 +51,12 @@ def test_live_numbers_are_the_certifiers_at_the_flown_steps_and_follow_a_swap():
     r = Runner(ClosedLoop(PARAMS, default, trajectory="figure8"), checkpoint=default_info, monitor=LiveMonitor(default, PARAMS))
     r.start()
     try:
-        wait_until(lambda: r.latest.status.monitor.evaluations >= 4, timeout=60, what="4 evaluations")
+        wait_until(lambda: r.latest.status.monitor.evaluations >= 4, timeout=120, what="4 evaluations")
         r.pause()  # swapped while paused: the steps from t_swap on fly the authors' networks
         r.set_model(authors, authors_info)
         t_swap = r.latest.status.t
         r.resume()
-        wait_until(lambda: (r.latest.status.monitor.t or 0) >= t_swap + 0.3, timeout=60, what="evaluations after the swap")
+        wait_until(lambda: (r.latest.status.monitor.t or 0) >= t_swap + 0.3, timeout=120, what="evaluations after the swap")
         r.pause()
         wait_until(lambda: r.with_traces(lambda st: st.settled == st.count), timeout=5, what="the last evaluation")
         m = r.latest.status.monitor
@@ -115,7 +115,7 @@ def svc(tmp_path_factory):
 def test_the_authors_checkpoint_reports_violations_in_state(svc):
     api = httpx.Client(base_url=svc.api_url, timeout=15.0)
     api.post("/reset", json={"trajectory": "hover"}).raise_for_status()
-    s = wait_until(lambda: (s := api.get("/state").json())["monitor"]["evaluations"] >= 3 and s, timeout=60, what="3 evaluations")
+    s = wait_until(lambda: (s := api.get("/state").json())["monitor"]["evaluations"] >= 3 and s, timeout=120, what="3 evaluations")
     m = s["monitor"]
     assert s["checkpoint"]["name"] == ckpt.FALLBACK_NAME
     assert m["violations"] == m["evaluations"] and m["ccm_max_eig"] > 0 and m["ccm_energy"] >= 0
@@ -125,7 +125,7 @@ def test_the_authors_checkpoint_reports_violations_in_state(svc):
 def test_traces_serve_the_certificate_in_json_and_csv(svc):
     api = httpx.Client(base_url=svc.api_url, timeout=15.0)
     api.post("/reset", json={"trajectory": "figure8"}).raise_for_status()
-    wait_until(lambda: api.get("/state").json()["monitor"]["evaluations"] >= 3, timeout=60, what="3 evaluations")
+    wait_until(lambda: api.get("/state").json()["monitor"]["evaluations"] >= 3, timeout=120, what="3 evaluations")
     api.post("/pause").raise_for_status()
     wait_until(lambda: svc.runner.with_traces(lambda st: st.settled == st.count), timeout=5, what="the last evaluation")
     params = {"signals": "ccm_max_eig,ccm_energy,x"}

@@ -239,6 +239,13 @@ def save_checkpoint(
 
     dtype: store the weights in this precision (default: as they are).
     """
+    data = checkpoint_bytes(model, card=card, dtype=dtype)
+    Path(path).write_bytes(data)
+    return hashlib.sha256(data).hexdigest()
+
+
+def checkpoint_bytes(model: CCMModel, *, card: dict[str, Any] | None = None, dtype: torch.dtype | None = None) -> bytes:
+    """``save_checkpoint``'s file content, in memory (``load_checkpoint`` reads it back)."""
     obj = {
         "format": FORMAT,
         "version": FORMAT_VERSION,
@@ -249,5 +256,4 @@ def save_checkpoint(
     }
     buf = io.BytesIO()
     torch.save(obj, buf)
-    Path(path).write_bytes(buf.getvalue())
-    return hashlib.sha256(buf.getvalue()).hexdigest()
+    return buf.getvalue()
