@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import shutil
 
 import httpx
 import numpy as np
@@ -12,7 +13,7 @@ import torch
 
 from sim_core.ccm import DEFAULT_CHECKPOINT
 from sim_core.ccm.monitor import certificate, flown_model
-from sim_core.closed_loop import ClosedLoop
+from sim_core.closed_loop import StepRecord
 from sim_core.params import preset
 from sim_core.reference import reference_feedforward
 from sim_core.traces import CERTIFICATE_SIGNALS, Traces
@@ -21,8 +22,6 @@ from slungsim.cli import main as slungsim
 from server import checkpoints as ckpt
 from server.app import Service
 from server.encode import TraceBodies
-from server.monitor import LiveMonitor
-from server.runner import Runner
 from server.testing import models_copy, wait_until
 
 PARAMS = preset("paper")
@@ -44,45 +43,7 @@ def _recomputed(model, d: dict, trajectory: str):
     return certificate(flown_model(model, f_b=c.f_b, a=c.a), torch.as_tensor(d["x"]), torch.as_tensor(d["x_ref"]), k)
 
 
-@needs_default
-def test_live_numbers_are_the_certifiers_at_the_flown_steps_and_follow_a_swap():
-    default, default_info = ckpt.load_named(ckpt.MODELS_DIR, DEFAULT_CHECKPOINT.name)
-    authors, authors_info = ckpt.load_named(ckpt.MODELS_DIR, ckpt.FALLBACK_NAME)
-    r = Runner(ClosedLoop(PARAMS, default, trajectory="figure8"), checkpoint=default_info, monitor=LiveMonitor(default, PARAMS))
-    r.start()
-    try:
-        wait_until(lambda: r.latest.status.monitor.evaluations >= 4, timeout=120, what="4 evaluations")
-        r.pause()  # swapped while paused: the steps from t_swap on fly the authors' networks
-        r.set_model(authors, authors_info)
-        t_swap = r.latest.status.t
-        r.resume()
-        wait_until(lambda: (r.latest.status.monitor.t or 0) >= t_swap + 0.3, timeout=120, what="evaluations after the swap")
-        r.pause()
-        wait_until(lambda: r.with_traces(lambda st: st.settled == st.count), timeout=5, what="the last evaluation")
-        m = r.latest.status.monitor
-        d = r.traces(since=None, signals=["x", "x_ref", *CCM])
-    finally:
-        r.stop()
-    done = np.isfinite(d["ccm_max_eig"])
-    steps = np.round(d["t"] / PARAMS.dt).astype(int)
-    assert m.every_steps == 10 and (steps[done] % 10 == 0).all()
-    assert done.sum() == m.evaluations and np.isnan(d["ccm_energy"][~done]).all()
-    before, after = done & (d["t"] < t_swap), done & (d["t"] >= t_swap)
-    for model, rows in ((default, before), (authors, after)):
-        sub = {k: v[rows] for k, v in d.items()}
-        ref = _recomputed(model, sub, "figure8")
-        np.testing.assert_allclose(sub["ccm_max_eig"], ref.max_eig.numpy(), rtol=0, atol=1e-12)
-        np.testing.assert_allclose(sub["ccm_energy"], ref.energy.numpy(), rtol=1e-10, atol=1e-15)
-    # the shipped default certifies the figure-8 start; the authors' networks do not (f_b = 3)
-    assert (d["ccm_max_eig"][before] < 0).all() and (d["ccm_max_eig"][after] > 0).all()
-    assert m.violations == after.sum() > 0
-    last = np.flatnonzero(done)[-1]
-    assert (m.t, m.ccm_max_eig, m.ccm_energy) == (d["t"][last], d["ccm_max_eig"][last], d["ccm_energy"][last])
-
-
 def test_a_held_row_is_filled_late_and_its_block_is_not_cached():
-    from sim_core.closed_loop import StepRecord
-
     ring = Traces(4, 1, late=CERTIFICATE_SIGNALS)
     z = torch.zeros
 
@@ -108,31 +69,82 @@ def test_a_held_row_is_filled_late_and_its_block_is_not_cached():
 
 @pytest.fixture(scope="module")
 def svc(tmp_path_factory):
-    with Service(api_port=0, viser_port=0, models_dir=models_copy(tmp_path_factory.mktemp("models"))) as s:
+    """One service (one evaluator process) for the module, flying the shipped default."""
+    models = models_copy(tmp_path_factory.mktemp("models"))
+    shutil.copy(DEFAULT_CHECKPOINT, models / DEFAULT_CHECKPOINT.name)
+    with Service(api_port=0, viser_port=0, models_dir=models) as s:
+        # the evaluator's start (a fresh interpreter importing torch) is the fixture's, not a test's
+        wait_until(lambda: s.runner.latest.status.monitor.evaluations, timeout=120, what="the first evaluation")
         yield s
 
 
-def test_the_authors_checkpoint_reports_violations_in_state(svc):
-    api = httpx.Client(base_url=svc.api_url, timeout=15.0)
+@pytest.fixture
+def api(svc):
+    with httpx.Client(base_url=svc.api_url, timeout=15.0) as c:
+        yield c
+        c.post("/checkpoints/load", json={"name": DEFAULT_CHECKPOINT.name}).raise_for_status()
+        c.post("/resume")  # whatever a test left paused
+
+
+def _settled(svc) -> None:
+    wait_until(lambda: svc.runner.with_traces(lambda st: st.settled == st.count), timeout=30, what="the last evaluation")
+
+
+@needs_default
+def test_live_numbers_are_the_certifiers_at_the_flown_steps_and_follow_a_swap(svc, api):
+    r = svc.runner
+    default, _ = ckpt.load_named(svc.models_dir, DEFAULT_CHECKPOINT.name)
+    authors, authors_info = ckpt.load_named(svc.models_dir, ckpt.FALLBACK_NAME)
+    api.post("/reset", json={"trajectory": "figure8"}).raise_for_status()
+    wait_until(lambda: r.latest.status.monitor.evaluations >= 4, timeout=60, what="4 evaluations")
+    r.pause()  # swapped while paused: the steps from t_swap on fly the authors' networks
+    r.set_model(authors, authors_info)
+    t_swap = r.latest.status.t
+    r.resume()
+    wait_until(lambda: (r.latest.status.monitor.t or 0) >= t_swap + 0.3, timeout=60, what="evaluations after the swap")
+    r.pause()
+    _settled(svc)
+    m = r.latest.status.monitor
+    d = r.traces(since=None, signals=["x", "x_ref", *CCM])
+    done = np.isfinite(d["ccm_max_eig"])
+    steps = np.round(d["t"] / PARAMS.dt).astype(int)
+    assert m.every_steps == 10 and (steps[done] % 10 == 0).all()
+    assert done.sum() == m.evaluations and np.isnan(d["ccm_energy"][~done]).all()
+    before, after = done & (d["t"] < t_swap), done & (d["t"] >= t_swap)
+    for model, rows in ((default, before), (authors, after)):
+        sub = {k: v[rows] for k, v in d.items()}
+        ref = _recomputed(model, sub, "figure8")
+        np.testing.assert_allclose(sub["ccm_max_eig"], ref.max_eig.numpy(), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(sub["ccm_energy"], ref.energy.numpy(), rtol=1e-10, atol=1e-15)
+    # the shipped default certifies the figure-8 start; the authors' networks do not (f_b = 3)
+    assert (d["ccm_max_eig"][before] < 0).all() and (d["ccm_max_eig"][after] > 0).all()
+    assert m.violations == after.sum() > 0
+    last = np.flatnonzero(done)[-1]
+    assert (m.t, m.ccm_max_eig, m.ccm_energy) == (d["t"][last], d["ccm_max_eig"][last], d["ccm_energy"][last])
+
+
+@needs_default
+def test_the_authors_checkpoint_reports_violations_in_state(api):
+    api.post("/checkpoints/load", json={"name": ckpt.FALLBACK_NAME}).raise_for_status()
     api.post("/reset", json={"trajectory": "hover"}).raise_for_status()
-    s = wait_until(lambda: (s := api.get("/state").json())["monitor"]["evaluations"] >= 3 and s, timeout=120, what="3 evaluations")
+    s = wait_until(lambda: (s := api.get("/state").json())["monitor"]["evaluations"] >= 3 and s, timeout=60, what="3 evaluations")
     m = s["monitor"]
     assert s["checkpoint"]["name"] == ckpt.FALLBACK_NAME
     assert m["violations"] == m["evaluations"] and m["ccm_max_eig"] > 0 and m["ccm_energy"] >= 0
     assert m["every_steps"] == 10 and m["rate_hz"] > 0 and m["error"] is None
 
 
-def test_traces_serve_the_certificate_in_json_and_csv(svc):
-    api = httpx.Client(base_url=svc.api_url, timeout=15.0)
+@needs_default
+def test_traces_serve_the_certificate_in_json_and_csv(svc, api):
     api.post("/reset", json={"trajectory": "figure8"}).raise_for_status()
-    wait_until(lambda: api.get("/state").json()["monitor"]["evaluations"] >= 3, timeout=120, what="3 evaluations")
+    wait_until(lambda: api.get("/state").json()["monitor"]["evaluations"] >= 3, timeout=60, what="3 evaluations")
     api.post("/pause").raise_for_status()
-    wait_until(lambda: svc.runner.with_traces(lambda st: st.settled == st.count), timeout=5, what="the last evaluation")
+    _settled(svc)
     params = {"signals": "ccm_max_eig,ccm_energy,x"}
     d = _no_nan(api.get("/traces", params=params).text)
     eig = np.asarray(d["ccm_max_eig"], dtype=float)  # null -> nan
     done = np.isfinite(eig)
-    assert len(eig) == len(d["t"]) >= 20 and 3 <= done.sum() < len(eig) and (eig[done] > 0).all()
+    assert len(eig) == len(d["t"]) >= 20 and 3 <= done.sum() < len(eig) and (eig[done] < 0).all()
     assert [v is None for v in d["ccm_energy"]] == list(~done)
     csv = api.get("/traces", params={**params, "format": "csv"}).text
     assert csv.splitlines()[0].startswith("t,ccm_max_eig,ccm_energy,x_0,")
@@ -145,7 +157,6 @@ def test_traces_serve_the_certificate_in_json_and_csv(svc):
     tw = _no_nan(api.get("/traces", params={"run": "twin", "signals": "ccm_max_eig"}).text)
     assert all(v is None for v in tw["ccm_max_eig"])  # the monitor watches the main run
     api.delete("/twin").raise_for_status()
-    api.post("/resume").raise_for_status()
 
 
 def test_no_monitor_turns_it_off(tmp_path, monkeypatch):
