@@ -54,7 +54,9 @@ class MonitorStatus(BaseModel):
         description="largest eigenvalue of the contraction matrix at lambda = 0.5 there; the condition holds where < 0"
     )
     ccm_energy: float | None = Field(description="metric energy e^T W(x)^-1 e of the error e = x - x* there")
-    violations: int = Field(description="evaluations of this run where the condition failed (max eigenvalue >= 0)")
+    violations: int = Field(
+        description="evaluations of this run where the condition failed (max eigenvalue not < 0, as slungsim certify counts)"
+    )
     evaluations: int = Field(description="evaluated steps of this run")
     skipped: int = Field(description="steps due for evaluation that found the previous one still running")
     rate_hz: float = Field(description=f"evaluations per wall second over the last {RATE_WINDOW_S:g} s")
@@ -85,7 +87,7 @@ def _evaluate(conn, physical: dict, f_b: float, a: float) -> None:
     """The evaluator process: ("model", bytes) and ("eval", x, x_ref, u_ref) in, one reply per
     evaluation out, until the service closes its end of the socket."""
     torch.set_num_threads(1)
-    p, model = PhysicalParams(**physical), None
+    p, model, why = PhysicalParams(**physical), None, "no checkpoint loaded"
     while True:
         try:
             msg = conn.recv()
@@ -93,12 +95,17 @@ def _evaluate(conn, physical: dict, f_b: float, a: float) -> None:
             return
         try:
             if msg[0] == "model":
+                model = None  # a refused one evaluates nothing rather than the previous one
                 model, _ = load_checkpoint(msg[1], f_b=f_b, a=a)  # float64, as certify evaluates
                 continue
+            if model is None:
+                raise RuntimeError(why)
             cert = certificate(model, *(torch.from_numpy(v) for v in msg[1:]), p=p)
             reply = ("ok", cert.max_eig.numpy(), cert.energy.numpy(), cert.violated.numpy())
         except Exception as e:  # noqa: BLE001 - the service gets the reason; the process goes on
             reply = ("error", f"{type(e).__name__}: {str(e)[:200]}")
+            if msg[0] == "model":
+                why = f"the checkpoint could not be loaded: {reply[1]}"
         if msg[0] == "eval":
             conn.send(reply)
 
@@ -238,6 +245,8 @@ class LiveMonitor:
                 self._conn.send(("eval", job.x, job.x_ref, job.u_ref))
                 reply = self._reply()
             except (EOFError, OSError, ConnectionError) as e:
+                if self._stop.is_set():  # stopping: the evaluator was ended on purpose
+                    return
                 reply = ("error", f"the evaluator process is gone ({type(e).__name__}); the monitor stopped")
                 self._broken = reply[1]
             ok = reply[0] == "ok"

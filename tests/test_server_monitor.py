@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 import shutil
+import threading
 
 import httpx
 import numpy as np
@@ -13,7 +14,7 @@ import torch
 
 from sim_core.ccm import DEFAULT_CHECKPOINT
 from sim_core.ccm.monitor import certificate, flown_model
-from sim_core.closed_loop import StepRecord
+from sim_core.closed_loop import ClosedLoop, StepRecord
 from sim_core.params import preset
 from sim_core.reference import reference_feedforward
 from sim_core.traces import CERTIFICATE_SIGNALS, Traces
@@ -22,6 +23,7 @@ from slungsim.cli import main as slungsim
 from server import checkpoints as ckpt
 from server.app import Service
 from server.encode import TraceBodies
+from server.monitor import LiveMonitor
 from server.testing import models_copy, wait_until
 
 PARAMS = preset("paper")
@@ -65,6 +67,27 @@ def test_a_held_row_is_filled_late_and_its_block_is_not_cached():
         ring.append(rec(t))
     ring.fill(row, {"ccm_max_eig": np.array([9.0]), "ccm_energy": np.array([9.0])})
     assert np.isnan(ring.arrays(signals=CCM)["ccm_max_eig"]).all()
+
+
+def test_a_lost_evaluator_is_reported_and_its_row_released():
+    model, _ = ckpt.load_named(ckpt.MODELS_DIR, ckpt.FALLBACK_NAME)
+    loop, lock, ring = ClosedLoop(PARAMS, model, trajectory="hover"), threading.Lock(), Traces(10, 1, late=CERTIFICATE_SIGNALS)
+    mon = LiveMonitor(model, PARAMS)
+    mon.start(lock)
+    try:
+        mon._proc.kill()  # gone before it read anything
+        mon._proc.wait()
+        for _ in range(11):  # steps 0 and 10 are due
+            rec = loop.step()
+            with lock:
+                ring.append(rec)
+                mon.offer(loop, rec, ring, PARAMS.dt)
+        wait_until(lambda: mon.status().error, timeout=10, what="the monitor's error")
+    finally:
+        mon.stop()
+    st = mon.status()
+    assert "evaluator process is gone" in st.error and st.evaluations == 0
+    assert ring.settled == ring.count and np.isnan(ring.arrays(signals=CCM)["ccm_max_eig"]).all()
 
 
 @pytest.fixture(scope="module")
