@@ -24,10 +24,11 @@ from sim_core.ccm.model import CCMModel
 from sim_core.closed_loop import ClosedLoop
 from sim_core.disturbance import Disturbance, DisturbanceSet
 from sim_core.params import DisturbanceParams, PhysicalParams, PlantParams, SimParams
-from sim_core.traces import Traces
+from sim_core.traces import CERTIFICATE_SIGNALS, Traces
 from sim_core.twin import Lockstep, fork, prepare
 
 from server.liverun import LiveRun, RunPlan, RunRecord, plant_overrides
+from server.monitor import LiveMonitor, MonitorStatus
 
 T = TypeVar("T")
 
@@ -110,6 +111,7 @@ class RunStatus(BaseModel):
     )
     scenario: ScenarioStatus | None = Field(description="the scenario being flown (POST /scenario), if any")
     warnings: tuple[str, ...]
+    monitor: MonitorStatus | None = Field(None, description="the live contraction certificate; None when it is off")
 
 
 @dataclass(frozen=True)
@@ -159,7 +161,8 @@ class Runner:
     """Steps ``loop`` at dt against the wall clock in its own thread.
 
     speed: sim seconds per wall second. max_lag_s: past this much delay the loop stops
-    trying to catch up and restarts its clock (counted in ``lag_resets``).
+    trying to catch up and restarts its clock (counted in ``lag_resets``). monitor: evaluates
+    the contraction certificate of the main run's steps (``server.monitor``).
     """
 
     def __init__(
@@ -171,10 +174,13 @@ class Runner:
         trace_capacity: int = TRACE_CAPACITY,
         max_lag_s: float = 0.5,
         warnings: tuple[str, ...] = (),
+        monitor: LiveMonitor | None = None,
     ) -> None:
         self._loop = loop
+        self._monitor = monitor
+        self._watched_sha = checkpoint.sha256  # the controller the monitor evaluates
         self._trace_capacity = trace_capacity
-        self._traces = Traces(trace_capacity, loop.batch)
+        self._traces = self._ring()
         self._trace_lock = threading.Lock()
         self._commands: queue.Queue[tuple[Callable[[], Any], Future]] = queue.Queue()
         self._stop = threading.Event()
@@ -199,9 +205,15 @@ class Runner:
         self._live: LiveRun = self._begin(plan, checkpoint.name)
         self.latest = self._publish()
 
+    def _ring(self) -> Traces:
+        # the certificate's columns in every ring: NaN in a twin's, which the monitor does not watch
+        return Traces(self._trace_capacity, self._loop.batch, late=CERTIFICATE_SIGNALS)
+
     # ----- lifecycle -----
 
     def start(self) -> None:
+        if self._monitor is not None:
+            self._monitor.start(self._trace_lock)
         self._thread = threading.Thread(target=self._run, name="slungsim-sim", daemon=True)
         self._thread.start()
 
@@ -209,6 +221,8 @@ class Runner:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout)
+        if self._monitor is not None:
+            self._monitor.stop()
         # Whoever still waits on a command gets an answer instead of a hang.
         while True:
             try:
@@ -326,8 +340,8 @@ class Runner:
     def start_run(self, plan: RunPlan) -> None:
         """Start the run ``plan`` describes at the next step boundary (a scenario's events then
         apply at their steps, and the run pauses at its end). ValueError: nothing changed."""
-        traces = Traces(self._trace_capacity, self._loop.batch)  # allocated outside the sim thread
-        twin_traces = Traces(self._trace_capacity, self._loop.batch) if self._twin is not None and plan.loop is None else None
+        traces = self._ring()  # allocated outside the sim thread
+        twin_traces = self._ring() if self._twin is not None and plan.loop is None else None
 
         def do() -> None:
             key = plan.checkpoint
@@ -337,14 +351,17 @@ class Runner:
                 plan.ctx.files.setdefault(key, (info.name, info.sha256))
                 plan.infos.setdefault(key, info)
             self._live = self._begin(plan, key)
+            self._watch(self._live)
             with self._trace_lock:
                 self._traces = traces
                 if self._twin is not None:  # the twin starts over with the main run, variant kept
                     self._twin.resync()
-                    self._twin_traces = twin_traces or Traces(self._trace_capacity, self._loop.batch)
+                    self._twin_traces = twin_traces or self._ring()
                     self._twin_info = self._twin_info.model_copy(update={"forked_at_t": 0.0})
                     self._twin_id += 1
             self._paused, self._failure = False, None
+            if self._monitor is not None:
+                self._monitor.restart()
             self._run_id += 1
             self._clock.rebase(time.perf_counter())
 
@@ -398,7 +415,27 @@ class Runner:
         self.call(lambda: self._live.clear(self._loop))
 
     def set_model(self, model: CCMModel, info: CheckpointInfo) -> None:
-        self.call(lambda: self._live.swap(self._loop, model, info))
+        watched = None if self._monitor is None else self._monitor.prepare(model)  # a copy: not in the sim thread
+
+        def do() -> None:
+            self._live.swap(self._loop, model, info)
+            if watched is not None:
+                self._monitor.use(watched)
+                self._watched_sha = info.sha256
+
+        self.call(do)
+
+    def _watch(self, live: LiveRun) -> None:
+        """Keep the monitor on the flown controller after a scenario's start or swap. Its
+        networks are serialised here, in the sim thread: a step's worth of time, at most once
+        per scenario checkpoint."""
+        sha = live.checkpoint.sha256
+        if self._monitor is None or sha == self._watched_sha:
+            return
+        model = next((m for k, m in live.ctx.models.items() if live.ctx.files.get(k, (None, None))[1] == sha), None)
+        if model is not None:
+            self._monitor.use(self._monitor.prepare(model))
+            self._watched_sha = sha
 
     @property
     def loop(self) -> ClosedLoop:
@@ -443,7 +480,7 @@ class Runner:
             variant["attitude"] = attitude
         # built here, in the caller's thread: a compiled attitude variant builds its own step
         prepared = prepare(self._loop, model=model, attitude=attitude)
-        traces = Traces(self._trace_capacity, self._loop.batch)
+        traces = self._ring()
 
         def do() -> TwinInfo:
             self._check_can_fly()
@@ -513,6 +550,7 @@ class Runner:
         try:
             if live.next_step is not None and live.next_step <= self._loop.state.i:
                 live.apply_due(self._loop)
+                self._watch(live)
                 self._scenario = self._scenario_status(live)
             if self._twin is not None:
                 rec, twin_rec = self._twin.step()
@@ -527,6 +565,8 @@ class Runner:
             self._traces.append(rec)
             if twin_rec is not None:
                 self._twin_traces.append(twin_rec)
+            if self._monitor is not None:
+                self._monitor.offer(self._loop, rec, self._traces, self._clock.period)
         t1 = time.perf_counter()
         c = self._clock
         c.n += 1
@@ -607,6 +647,7 @@ class Runner:
             scenario=self._scenario,
             reason=self._failure or s.reason[0],
             warnings=tuple(warnings),
+            monitor=None if self._monitor is None else self._monitor.status(now),
         )
         self._version += 1
         return Published(
