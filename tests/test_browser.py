@@ -27,6 +27,7 @@ ARGS = [
 
 pytestmark = [
     pytest.mark.browser,
+    pytest.mark.realtime,  # a software-rendered page beside another test worker falls behind its waits
     pytest.mark.slow,
     pytest.mark.skipif(shutil.which(CHROMIUM) is None, reason=f"{CHROMIUM} is absent (apt-get install -y chromium)"),
 ]

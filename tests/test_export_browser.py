@@ -17,6 +17,7 @@ from test_export import PHYSICAL, traces
 
 pytestmark = [
     pytest.mark.browser,
+    pytest.mark.realtime,  # software rendering beside another test worker falls behind its waits
     pytest.mark.slow,
     pytest.mark.skipif(shutil.which(CHROMIUM) is None, reason=f"{CHROMIUM} is absent (apt-get install -y chromium)"),
 ]
