@@ -11,6 +11,8 @@ import time
 from pathlib import Path
 from typing import Callable, TypeVar
 
+import numpy as np
+
 from server.checkpoints import FALLBACK_NAME, MODELS_DIR
 
 T = TypeVar("T")
@@ -80,3 +82,15 @@ def spawn_serve(
         raise RuntimeError("serve did not print its URLs:\n" + "".join(lines))
     return proc, scene, api, lines
 
+
+
+def with_buffers(v, buffers: list[bytes]):
+    """A decoded viser message with its ``{"__binary_index": i, "dtype": ...}`` leaves replaced
+    by numpy views of ``buffers[i]`` (viser sends arrays beside the msgpack body)."""
+    if isinstance(v, dict) and "__binary_index" in v:
+        return np.frombuffer(buffers[v["__binary_index"]], dtype=v["dtype"])
+    if isinstance(v, dict):
+        return {k: with_buffers(x, buffers) for k, x in v.items()}
+    if isinstance(v, list):
+        return [with_buffers(x, buffers) for x in v]
+    return v

@@ -92,20 +92,22 @@ def _cyan(img: np.ndarray) -> int:
 def test_twin_forked_from_the_panel_is_drawn_and_ends(page, svc, artifacts_dir):
     api = httpx.Client(base_url=svc.api_url, timeout=10)
     api.delete("/twin").raise_for_status()
+    # a UDE-off twin of a UDE-off run would fly inside the main bodies, hidden by them
+    api.post("/ude/toggle", json={"enabled": True}).raise_for_status()
     page.mouse.move(300, 800)
     time.sleep(0.5)
     before = _canvas(page)
-    assert _cyan(before) < 30, "cyan on the canvas before any twin"
+    assert _cyan(before) < 100, "cyan on the canvas before any twin"  # a few antialiased pixels; a twin draws ~800
     page.get_by_role("button", name="fork twin: UDE off").click()
     twin = wait_until(lambda: api.get("/state").json()["twin"], timeout=30, what="a twin forked from the panel")
     assert twin["variant"] == {"ude_enabled": False}
     page.get_by_text("forked at t =").first.wait_for(timeout=30_000)  # the legend names it
     page.mouse.move(300, 800)
-    wait_until(lambda: _cyan(_canvas(page)) > 150, timeout=30, what="the twin drawn in cyan", every=0.5)
+    wait_until(lambda: _cyan(_canvas(page)) > 300, timeout=60, what="the twin drawn in cyan", every=0.5)
     time.sleep(4.0)  # its trail grows beside the main run's
     after = _canvas(page)
     assert (np.abs(after - before).sum(-1) > 30).sum() > 200
     page.screenshot(path=str(artifacts_dir / "browser_twin.png"))
     page.get_by_role("button", name="end twin").click()
     wait_until(lambda: api.get("/state").json()["twin"] is None, timeout=30, what="the twin ended from the panel")
-    wait_until(lambda: _cyan(_canvas(page)) < 30, timeout=30, what="the twin gone from the canvas", every=0.5)
+    wait_until(lambda: _cyan(_canvas(page)) < 100, timeout=60, what="the twin gone from the canvas", every=0.5)

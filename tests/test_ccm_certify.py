@@ -195,5 +195,6 @@ def test_certify_reproduces_the_shipped_card(capsys):
         for k in ("n", "lam", "p1", "p1_lam0", "p2", "k", "k_lam0", "cp_upper", "cp_upper_lam0", "c2_residual", "c2_max_abs", "finite"):
             assert got[k] == want[k], (name, k)
         for key in ("max_eig_quantiles", "max_eig_quantiles_lam0", "max_rate_quantiles"):
-            # float32 screen values: another CPU's kernels may round differently
-            assert got[key] == pytest.approx(want[key], abs=1e-6), (name, key)
+            # float32 screen values: another CPU's kernels round differently (1.3e-6 measured
+            # between the Intel Xeon that wrote the card and an AMD EPYC of the same 2-core type)
+            assert got[key] == pytest.approx(want[key], abs=1e-5), (name, key)

@@ -26,7 +26,7 @@ from sim_core.reference import nominal_state
 from server.app import Service
 from server.camera import FOV_RAD, VIEW_DIRECTION, framing
 from server.export import FPS, flight_page, sample_flight
-from server.testing import models_copy, wait_until
+from server.testing import models_copy, wait_until, with_buffers
 from test_cli_checkpoints import slungsim
 
 PHYSICAL = preset("paper").physical
@@ -59,16 +59,7 @@ def recording(page: str) -> dict:
         buffers.append(inner[off : off + size])
         off += size
 
-    def fill(v):
-        if isinstance(v, dict) and "__binary_index" in v:
-            return np.frombuffer(buffers[v["__binary_index"]], dtype=v["dtype"])
-        if isinstance(v, dict):
-            return {k: fill(x) for k, x in v.items()}
-        if isinstance(v, list):
-            return [fill(x) for x in v]
-        return v
-
-    rec["messages"] = fill(rec["messages"])
+    rec["messages"] = with_buffers(rec["messages"], buffers)
     return rec
 
 

@@ -20,7 +20,7 @@ from sim_core.params import preset
 from server.app import Service
 from server.checkpoints import FALLBACK_NAME
 from server.scene import ASSETS, load_obj
-from server.testing import models_copy, wait_until
+from server.testing import models_copy, wait_until, with_buffers
 
 CABLE_LENGTH = preset("paper").physical.l
 
@@ -45,16 +45,7 @@ def decode(frame: bytes) -> list[dict]:
         buffers.append(frame[off : off + n])
         off += n
 
-    def fill(v):
-        if isinstance(v, dict) and "__binary_index" in v:
-            return np.frombuffer(buffers[v["__binary_index"]], dtype=v["dtype"])
-        if isinstance(v, dict):
-            return {k: fill(x) for k, x in v.items()}
-        if isinstance(v, list):
-            return [fill(x) for x in v]
-        return v
-
-    return [fill(m) for m in inner["messages"]]
+    return [with_buffers(m, buffers) for m in inner["messages"]]
 
 
 CAMERA = {
