@@ -209,6 +209,11 @@ class LiveMonitor:
         rows = (rec.x[:1], rec.x_ref[:1], u_ref[None])
         self._jobs.put(_Job(self._run, rec.t, *(v.numpy().copy() for v in rows), self._model, ring, ring.hold()))
 
+    @property
+    def evaluations(self) -> int:
+        with self._lock:
+            return self._evaluations
+
     def status(self, now: float | None = None) -> MonitorStatus:
         now = time.perf_counter() if now is None else now
         with self._lock:
@@ -250,9 +255,7 @@ class LiveMonitor:
                 reply = ("error", f"the evaluator process is gone ({type(e).__name__}); the monitor stopped")
                 self._broken = reply[1]
             ok = reply[0] == "ok"
-            with self._ring_lock:
-                job.ring.fill(job.row, {"ccm_max_eig": reply[1], "ccm_energy": reply[2]} if ok else {})
-            with self._lock:
+            with self._lock:  # counted before its row is filled: a settled ring has every count in
                 if job.run == self._run:
                     self._error = None if ok else reply[1]
                     if ok:
@@ -262,6 +265,8 @@ class LiveMonitor:
                         self._evaluations += 1
                         self._violations += bool(reply[3][0])
                         self._done.append(time.perf_counter())
+            with self._ring_lock:
+                job.ring.fill(job.row, {"ccm_max_eig": reply[1], "ccm_energy": reply[2]} if ok else {})
             self._idle.set()
 
     def _reply(self):

@@ -527,6 +527,9 @@ class Runner:
         while not self._stop.is_set():
             if self._paused:
                 self._wait_command(0.05)
+                m = self._monitor
+                if m is not None and m.evaluations != self.latest.status.monitor.evaluations:
+                    self.latest = self._publish()  # an evaluation that lands while paused reaches /state
                 continue
             now = time.perf_counter()
             due = self._clock.due()

@@ -23,7 +23,7 @@ N = 6300  # 63 s
 
 def test_figure8_with_ude_tracks_to_under_a_centimetre():
     model, _ = load_checkpoint(CHECKPOINT)
-    cl = ClosedLoop(preset("paper"), model, trajectory="figure8")
+    cl = ClosedLoop(preset("paper"), model, trajectory="figure8", compile=True)  # ~1e-8 of the eager step
     tr = cl.run(N).to_npz_dict()
     assert bool(cl.state.alive.all()), cl.state.reason
     err = np.linalg.norm(tr["payload_error"], axis=-1)
@@ -39,7 +39,7 @@ def test_64_random_initial_errors_all_converge():
     g = torch.Generator().manual_seed(2026)
     half = torch.tensor([0.5] * 3 + [0.1] * 6 + [0.2] * 3 + [0.05] * 6, dtype=torch.float64)
     x0 = x_ref0 + half * (2 * torch.rand(64, 18, generator=g, dtype=torch.float64) - 1)
-    cl = ClosedLoop(p, model, trajectory="figure8", x0=x0)
+    cl = ClosedLoop(p, model, trajectory="figure8", x0=x0, compile=True)
     tr = cl.run(N).to_npz_dict()
     assert bool(cl.state.alive.all()), [r for r in cl.state.reason if r]
     err = np.linalg.norm(tr["payload_error"], axis=-1)  # (64, N)

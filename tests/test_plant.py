@@ -118,7 +118,7 @@ def test_heavier_payload_leaves_a_larger_error_without_the_ude(model):
     """The paper's figure-8 with a payload 30 % heavier than the model's (1.3 -> 1.69 kg)."""
     rms = {}
     for ude in (True, False):
-        tr = sim_core.simulate("figure8", duration=63.0, checkpoint=model, ude=ude, plant={"physical": {"m_p": 1.69}}).to_npz_dict()
+        tr = sim_core.simulate("figure8", duration=63.0, checkpoint=model, ude=ude, plant={"physical": {"m_p": 1.69}}, compile=True).to_npz_dict()
         e = np.linalg.norm(tr["payload_error"], axis=-1)
         rms[ude] = (float(e[-1]), float(np.sqrt(np.mean(e[tr["t"] >= 31.5] ** 2))))
     assert rms[False][1] > 2 * rms[True][1], rms

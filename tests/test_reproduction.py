@@ -28,7 +28,8 @@ def run_like_authors(trajectory: str, ude_on: bool) -> tuple[dict, dict]:
         }
     )
     model, _ = load_checkpoint(DATA / "acc2026_model_best.pth.tar", f_b=5.0)
-    cl = ClosedLoop(p, model, trajectory=trajectory, x0=torch.tensor(golden["xinit"]))
+    # compiled: 63 s in seconds; it agrees with the eager step to ~1e-8 (test_compiled_step)
+    cl = ClosedLoop(p, model, trajectory=trajectory, x0=torch.tensor(golden["xinit"]), compile=True)
     tr = cl.run(len(golden["t"])).to_npz_dict()
     return tr, golden
 

@@ -23,13 +23,16 @@ from server.testing import is_our_child, models_copy, wait_until
 
 TINY = {"scenarios": 8, "duration": 0.5, "seed": 5, "arms": [{"name": "UDE on", "ude": True}, {"name": "UDE off", "ude": False}]}
 LONG = {**TINY, "duration": 30.0}  # flies for a while: something to cancel
-# The worker runs at niceness 19: on a busy machine it gets little CPU, hence long waits
 DONE_TIMEOUT_S = 300.0
 
 
 @pytest.fixture(scope="module")
 def svc(tmp_path_factory):
     with Service(api_port=0, viser_port=0, models_dir=models_copy(tmp_path_factory.mktemp("models"))) as s:
+        # At niceness 19 beside the other test worker the campaign worker gets a few per cent of
+        # a core (minutes to import torch); the niceness itself is tested on a Campaigns of its own.
+        s.campaigns.limits = LIMITS.model_copy(update={"worker_nice": 0})
+        s.runner.pause()  # nothing here needs the run flying: leave the core to the worker
         yield s
 
 
@@ -123,6 +126,7 @@ def test_close_stops_the_worker_and_removes_the_folders(tmp_path):
     jobs = Campaigns(models_copy(tmp_path / "models"))
     job = jobs.submit(CampaignRequest.model_validate(LONG))
     assert is_our_child(job.pid)
+    assert niceness(job.pid) == min(19, os.getpriority(os.PRIO_PROCESS, 0) + LIMITS.worker_nice)
     jobs.close()
     assert not is_our_child(job.pid) and not job.folder.exists()
     with pytest.raises(RuntimeError, match="stopping"):
@@ -137,7 +141,7 @@ def test_a_campaign_flies_to_done_and_serves_its_table(svc, api):
     r = api.post("/campaigns", json=TINY)
     assert r.status_code == 202, r.text
     loc, pid = r.headers["location"], svc.campaigns.get(r.json()["id"]).pid
-    assert niceness(pid) == min(19, os.getpriority(os.PRIO_PROCESS, 0) + LIMITS.worker_nice)
+    assert niceness(pid) == min(19, os.getpriority(os.PRIO_PROCESS, 0) + svc.campaigns.limits.worker_nice)
     seen = []
     st = wait_until(
         lambda: seen.append(s := api.get(loc).json()) or (s["state"] not in ("queued", "running") and s),

@@ -110,7 +110,10 @@ def api(svc):
 
 
 def _settled(svc) -> None:
-    wait_until(lambda: svc.runner.with_traces(lambda st: st.settled == st.count), timeout=30, what="the last evaluation")
+    """Every offered row filled, and (paused) /state republished with the last of them."""
+    r = svc.runner
+    wait_until(lambda: r.with_traces(lambda st: st.settled == st.count), timeout=30, what="the last evaluation")
+    wait_until(lambda: r.latest.status.monitor.evaluations == r._monitor.evaluations, timeout=5, what="/state to show it")
 
 
 @needs_default

@@ -58,7 +58,7 @@ def test_ude_errors_converge_under_constant_disturbance():
     model, _ = load_checkpoint(REPO / "models" / "acc2026_authors.pt")
     p = preset("paper")
     p = p.model_copy(update={"disturbance": p.disturbance.model_copy(update={"noise": NoiseParams(kind="none")})})
-    cl = ClosedLoop(p, model, trajectory="hover")
+    cl = ClosedLoop(p, model, trajectory="hover", compile=True)
     tr = cl.run(4000).to_npz_dict()  # 40 s
     T_err, perp = tr["ude_T_err"], tr["ude_perp_err"].max(-1)
     assert T_err[:100].max() > 0.3  # it starts far off: the estimates start at zero
