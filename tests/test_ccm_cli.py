@@ -187,3 +187,24 @@ def test_module_entry_point_exits_cleanly_on_bad_input(tmp_path):
     )
     assert proc.returncode != 0
     assert proc.stderr.strip().count("\n") == 0 and "Traceback" not in proc.stderr
+
+
+def test_envelope_fraction_draws_that_share_around_the_references():
+    """The training set's last envelope_fraction of samples lies on the references (x* a row of
+    a reference's rollout, x within the envelope's error box of it); the rest is the authors'
+    distribution, with the fast model terms equal to the autodiff ones to rounding."""
+    from sim_core.ccm.data import ENVELOPE_ERROR_HALF, _reference
+    from sim_core.ccm.jacobians import dynamics_terms
+    from sim_core.params import PhysicalParams
+    from sim_core.reference import TRAJECTORIES
+
+    p = PhysicalParams()
+    cfg = train_mod.TrainConfig(n_train=64, envelope_fraction=0.25, certify_horizon_s=5.0)
+    s = train_mod._build(64, "train", cfg, p, torch.float64, progress=False)
+    refs = torch.cat([_reference(n, p, 500)[0] for n in TRAJECTORIES])
+    on_ref = (s.x_ref[:, None, :] == refs[None]).all(-1).any(-1)
+    assert on_ref[48:].all() and not on_ref[:48].any()
+    assert ((s.x[48:] - s.x_ref[48:]).abs() <= ENVELOPE_ERROR_HALF).all()
+    exact = dynamics_terms(s.x, p)
+    for k in ("f", "b", "dfv", "db"):
+        torch.testing.assert_close(getattr(s.terms, k), getattr(exact, k), rtol=1e-12, atol=1e-12)

@@ -25,7 +25,8 @@ from tqdm import tqdm
 
 from sim_core.ccm import certify as cert
 from sim_core.ccm.checkpoint import CheckpointError, load_plain, save_checkpoint
-from sim_core.ccm.data import Samples, generator, sample_training
+from sim_core.ccm.data import Samples, generator, sample_envelope, sample_training
+from sim_core.ccm.jacobians import dynamics_terms_fast
 from sim_core.ccm.device import DeviceError, select_device
 from sim_core.ccm.losses import batch_loss, conditions, model_loss, screen
 from sim_core.ccm.model import ARCHS, HIDDEN, MAX_METRIC_HIDDEN, CCMModel, build_model
@@ -57,6 +58,9 @@ class TrainConfig(BaseModel):
     grad_clip: float = Field(10.0, gt=0, le=1e6, description="max gradient norm")
     small_error_fraction: float = Field(
         0.5, ge=0, le=1, description="share of samples with the error box scaled by U(0, 1) (0: the authors' distribution)"
+    )
+    envelope_fraction: float = Field(
+        0.0, ge=0, le=1, description="share of the training and validation samples drawn around the three references over certify_horizon_s (the envelope certify checks)"
     )
     lam: float = Field(0.5, ge=0, le=10, description="contraction rate lambda")
     margin: float = Field(0.2, ge=0, le=10, description="hinge margin on the normalised eigenvalues [1/s]")
@@ -170,9 +174,17 @@ def _validate(model: CCMModel, val: Samples, cfg: TrainConfig) -> dict[str, floa
 
 def _build(n: int, stream: str, cfg: TrainConfig, p: PhysicalParams, dtype: torch.dtype, *, progress: bool) -> Samples:
     # Model terms are computed in float64 and cast chunk by chunk, bounding the peak memory.
-    x, x_ref, u_ref = sample_training(n, generator(stream, cfg.seed), p, small_error_fraction=cfg.small_error_fraction)
+    gen = generator(stream, cfg.seed)
+    n_env = int(round(n * cfg.envelope_fraction))
+    x, x_ref, u_ref = sample_training(n - n_env, gen, p, small_error_fraction=cfg.small_error_fraction)
+    if n_env:
+        env = sample_envelope(n_env, gen, p, horizon_s=cfg.certify_horizon_s)
+        x, x_ref, u_ref = (torch.cat([a, b]) for a, b in zip((x, x_ref, u_ref), env))
     chunks = tqdm(range(0, n, DATA_CHUNK), desc=f"{stream} set: model Jacobians", unit="chunk", disable=not progress, leave=False)
-    parts = [Samples.build(*(v[i : i + DATA_CHUNK] for v in (x, x_ref, u_ref)), p).to(dtype) for i in chunks]
+    parts = []
+    for i in chunks:
+        xc, xrc, urc = (v[i : i + DATA_CHUNK] for v in (x, x_ref, u_ref))
+        parts.append(Samples(xc, xrc, urc, dynamics_terms_fast(xc, p)).to(dtype))
     return Samples.cat(parts)
 
 
@@ -317,7 +329,8 @@ def train(
             "n_val": cfg.n_val,
             "distribution": (
                 "authors' training distribution, a share small_error_fraction of it with the"
-                " error scaled by U(0, 1); streams train/validate"
+                " error scaled by U(0, 1), and a share envelope_fraction of all samples from the"
+                " trajectory envelope; streams train/validate"
             ),
             "data_build_s": data_s,
         },
