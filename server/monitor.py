@@ -41,7 +41,7 @@ from sim_core.traces import Traces
 
 RATE_HZ = 10.0
 RATE_WINDOW_S = 2.0
-EVALUATOR_NICE = 5  # niceness above the service's: on a busy machine the steps come first
+EVALUATOR_NICE = 19  # the lowest priority: on a busy machine the steps come first, and skips are counted
 
 
 class MonitorStatus(BaseModel):
