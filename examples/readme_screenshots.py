@@ -4,10 +4,8 @@ scenario flying.
     python examples/readme_screenshots.py --out docs
 
 Starts a service (paper preset, figure-8, the shipped default checkpoint, compiled step) on free
-ports, opens its scene in headless Chromium (``/usr/bin/chromium``, Playwright) and drives it
-through the REST API:
-
-The camera follows the payload. Shots:
+ports, opens its scene in headless Chromium (``/usr/bin/chromium``, Playwright) with the camera
+following the payload, and drives the run through the REST API:
 
 - ``twin.png``: reset, fork a UDE-off twin at t = 10 s, shoot at t = 30 s;
 - ``monitor.png``: the "Certificate" folder scrolled into view, same run;

@@ -17,7 +17,7 @@ from functools import lru_cache
 
 import torch
 
-from sim_core.ccm.jacobians import DynamicsTerms, dynamics_terms
+from sim_core.ccm.jacobians import DynamicsTerms, dynamics_terms, dynamics_terms_fast
 from sim_core.params import PhysicalParams
 from sim_core.reference import TRAJECTORIES, ReferenceStream, feedforward
 from sim_core.state import CABLE_PROJ, CABLE_VEL, N_STATE, PAYLOAD_POS, PAYLOAD_VEL
@@ -106,8 +106,9 @@ class Samples:
     terms: DynamicsTerms
 
     @classmethod
-    def build(cls, x: torch.Tensor, x_ref: torch.Tensor, u_ref: torch.Tensor, p: PhysicalParams) -> "Samples":
-        return cls(x, x_ref, u_ref, dynamics_terms(x, p))
+    def build(cls, x: torch.Tensor, x_ref: torch.Tensor, u_ref: torch.Tensor, p: PhysicalParams, *, fast: bool = False) -> "Samples":
+        """fast: the model terms by ``dynamics_terms_fast`` (the same to rounding, several times cheaper)."""
+        return cls(x, x_ref, u_ref, (dynamics_terms_fast if fast else dynamics_terms)(x, p))
 
     def __len__(self) -> int:
         return self.x.shape[0]

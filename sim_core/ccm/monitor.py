@@ -17,7 +17,6 @@ import torch
 
 from sim_core.ccm.certify import contraction_max_eig
 from sim_core.ccm.data import Samples
-from sim_core.ccm.jacobians import dynamics_terms_fast
 from sim_core.ccm.losses import conditions
 from sim_core.ccm.model import CCMModel
 from sim_core.dynamics import in_domain
@@ -70,7 +69,7 @@ def certificate(
         sub = certificate(model, x[idx], x_ref[idx], u_ref[idx], lam=lam, p=p, exact_terms=exact_terms)
         return Certificate(max_eig.index_put((idx,), sub.max_eig), energy.index_put((idx,), sub.energy))
     with torch.no_grad():
-        s = Samples.build(x, x_ref, u_ref, p) if exact_terms else Samples(x, x_ref, u_ref, dynamics_terms_fast(x, p))
+        s = Samples.build(x, x_ref, u_ref, p, fast=not exact_terms)
         c = conditions(model, s)
         max_eig = contraction_max_eig(c, lam)
         # e^T W^-1 e = |R^-1 e|^2 with W = R R^T

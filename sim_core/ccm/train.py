@@ -26,7 +26,6 @@ from tqdm import tqdm
 from sim_core.ccm import certify as cert
 from sim_core.ccm.checkpoint import CheckpointError, load_plain, save_checkpoint
 from sim_core.ccm.data import Samples, generator, sample_envelope, sample_training
-from sim_core.ccm.jacobians import dynamics_terms_fast
 from sim_core.ccm.device import DeviceError, select_device
 from sim_core.ccm.losses import batch_loss, conditions, model_loss, screen
 from sim_core.ccm.model import ARCHS, HIDDEN, MAX_METRIC_HIDDEN, CCMModel, build_model
@@ -181,10 +180,7 @@ def _build(n: int, stream: str, cfg: TrainConfig, p: PhysicalParams, dtype: torc
         env = sample_envelope(n_env, gen, p, horizon_s=cfg.certify_horizon_s)
         x, x_ref, u_ref = (torch.cat([a, b]) for a, b in zip((x, x_ref, u_ref), env))
     chunks = tqdm(range(0, n, DATA_CHUNK), desc=f"{stream} set: model Jacobians", unit="chunk", disable=not progress, leave=False)
-    parts = []
-    for i in chunks:
-        xc, xrc, urc = (v[i : i + DATA_CHUNK] for v in (x, x_ref, u_ref))
-        parts.append(Samples(xc, xrc, urc, dynamics_terms_fast(xc, p)).to(dtype))
+    parts = [Samples.build(*(v[i : i + DATA_CHUNK] for v in (x, x_ref, u_ref)), p, fast=True).to(dtype) for i in chunks]
     return Samples.cat(parts)
 
 
