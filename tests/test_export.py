@@ -227,5 +227,7 @@ def test_recording_of_the_live_run(api):
     last = positions(rec, "/payload", round(rec["durationSeconds"] * FPS) + 1)[-1]
     tr = api.get("/traces", params={"signals": "x", "since": 0}).json()
     t = np.asarray(tr["t"])
-    i = np.searchsorted(t, float(re.search(r"t = [\d.]+-([\d.]+) s", r.text).group(1)) - 0.05)
+    # the title's end time is rounded to 0.1 s and the last frame is within a frame of the end
+    end = float(re.search(r"t = [\d.]+-([\d.]+) s", r.text).group(1))
+    i = np.searchsorted(t, end - 0.05 - 1.0 / FPS - 1e-6)
     assert np.linalg.norm(np.asarray(tr["x"])[i:, :3] - last, axis=1).min() < 1e-4

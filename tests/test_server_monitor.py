@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import shutil
 import threading
 
@@ -23,7 +24,8 @@ from slungsim.cli import main as slungsim
 from server import checkpoints as ckpt
 from server.app import Service
 from server.encode import TraceBodies
-from server.monitor import LiveMonitor
+import server.monitor
+from server.monitor import EVALUATOR_NICE, LiveMonitor
 from server.testing import models_copy, wait_until
 
 PARAMS = preset("paper")
@@ -75,6 +77,7 @@ def test_a_lost_evaluator_is_reported_and_its_row_released():
     mon = LiveMonitor(model, PARAMS)
     mon.start(lock)
     try:
+        assert os.getpriority(os.PRIO_PROCESS, mon._proc.pid) == min(19, os.getpriority(os.PRIO_PROCESS, 0) + EVALUATOR_NICE)
         mon._proc.kill()  # gone before it read anything
         mon._proc.wait()
         for _ in range(11):  # steps 0 and 10 are due
@@ -95,10 +98,14 @@ def svc(tmp_path_factory):
     """One service (one evaluator process) for the module, flying the shipped default."""
     models = models_copy(tmp_path_factory.mktemp("models"))
     shutil.copy(DEFAULT_CHECKPOINT, models / DEFAULT_CHECKPOINT.name)
-    with Service(api_port=0, viser_port=0, models_dir=models) as s:
-        # the evaluator's start (a fresh interpreter importing torch) is the fixture's, not a test's
-        wait_until(lambda: s.runner.latest.status.monitor.evaluations, timeout=120, what="the first evaluation")
-        yield s
+    # at its shipped +19 the evaluator gets next to no CPU beside a second busy test worker on
+    # two cores (its first evaluation then takes minutes); its niceness is checked above
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(server.monitor, "EVALUATOR_NICE", 0)
+        with Service(api_port=0, viser_port=0, models_dir=models) as s:
+            # the evaluator's start (a fresh interpreter importing torch) is the fixture's, not a test's
+            wait_until(lambda: s.runner.latest.status.monitor.evaluations, timeout=120, what="the first evaluation")
+            yield s
 
 
 @pytest.fixture
