@@ -361,8 +361,7 @@ def create_app(runner: Runner, *, models_dir: Path, campaigns: Campaigns | None 
                 loc = tuple(err["loc"])
                 err["loc"] = ("body", *(loc[1:] if loc[:1] and loc[0] in scenarios.TAGS else loc))
             raise RequestValidationError(errors) from None
-        plan = await run_in_threadpool(planning, scenarios.plan, doc, runner, models_dir)
-        await run_in_threadpool(command, runner.start_run, plan, loc=("body", "initial"))
+        await run_in_threadpool(command, planning, runner.fly, doc, models_dir, loc=("body", "initial"))
         return runner.latest.status
 
     @app.get("/recording", response_class=Response, responses={**_RECORDING_RESPONSES, 503: _NOT_RUNNING})

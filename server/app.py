@@ -18,14 +18,15 @@ import uvicorn
 import viser
 
 from sim_core import assets
-from sim_core.closed_loop import ClosedLoop
 from sim_core.params import preset as make_preset
 
 from server import checkpoints as ckpt
 from server.api import create_app
 from server.campaign_jobs import Campaigns
-from server.monitor import LiveMonitor
+from server.monitor import EVALUATOR_NICE
 from server.runner import TRACE_CAPACITY, Runner
+from server.simhost import HostSetup, build_runner
+from server.simproc import RemoteRunner
 from server.scene import Scene
 
 START_TIMEOUT_S = 15.0
@@ -54,23 +55,12 @@ def _check_free(host: str, port: int) -> None:
         _bind(host, port).close()
 
 
-def _compiled_loop(params, model, trajectory: str, warnings: list[str]) -> ClosedLoop | None:
-    """A loop whose compiled step is built now, not in the first real-time period; None (and a
-    warning) where torch.compile cannot build here, e.g. a machine without a C++ compiler."""
-    try:
-        loop = ClosedLoop(params, model, trajectory=trajectory, compile=True)
-        loop.step()
-        loop.reset()
-        return loop
-    except Exception as e:  # noqa: BLE001 - any build failure: fly the eager step instead
-        first = (str(e).strip().splitlines() or [type(e).__name__])[0][:200]
-        warnings.append(f"compiled step unavailable ({type(e).__name__}: {first}); flying the eager step (~5 ms a step)")
-        return None
-
-
 class Service:
     """One simulation served over REST (api_port) and viser (viser_port); 0 picks free ports.
-    monitor: evaluate the contraction certificate along the run (``server.monitor``).
+    monitor: evaluate the contraction certificate along the run (``server.monitor``), in a
+    process at monitor_nice above the service's (19, the lowest priority: the steps come first).
+    sim_process: step the loop in a process of its own (``server.simproc``); False: in a thread
+    of this one, where ``runner.call`` and the loop itself are at hand (tests).
 
     Its campaigns (and the monitor) run in spawned processes, which import the main module
     again: a script that starts a Service does so under ``if __name__ == "__main__":``."""
@@ -89,6 +79,8 @@ class Service:
         compile: bool = False,
         trace_seconds: float = TRACE_CAPACITY / 100,
         monitor: bool = True,
+        monitor_nice: int = EVALUATOR_NICE,
+        sim_process: bool = True,
     ) -> None:
         models_dir = assets.models_dir() if models_dir is None else models_dir
         self.host, self.models_dir = host, models_dir
@@ -97,16 +89,16 @@ class Service:
             checkpoint, fallback = ckpt.default_name(models_dir)
             if fallback:
                 warnings.append(fallback)
-        params = make_preset(preset)
-        model, info = ckpt.load_named(models_dir, checkpoint)
-        loop = _compiled_loop(params, model, trajectory, warnings) if compile else None
-        loop = loop or ClosedLoop(params, model, trajectory=trajectory)
         if not 1 <= trace_seconds <= 3600:
             raise ValueError(f"trace_seconds {trace_seconds} outside [1, 3600]")
-        capacity = int(round(trace_seconds / params.dt))
-        watch = LiveMonitor(model, params) if monitor else None
-        self.runner = Runner(
-            loop, checkpoint=info, speed=speed, trace_capacity=capacity, warnings=tuple(warnings), monitor=watch
+        ckpt.load_named(models_dir, checkpoint)  # a bad name or file is refused here, before a process starts
+        setup = HostSetup(
+            models_dir=str(models_dir), checkpoint=checkpoint, trajectory=trajectory, preset=preset, compile=compile,
+            trace_capacity=int(round(trace_seconds / make_preset(preset).dt)), speed=speed, warnings=tuple(warnings),
+            monitor=monitor, monitor_nice=monitor_nice,
+        )
+        self.runner: Runner | RemoteRunner = (
+            RemoteRunner(setup) if sim_process else build_runner(**{**setup.model_dump(), "models_dir": models_dir})
         )
         self.campaigns = Campaigns(models_dir)
         self._api_port, self._viser_port = api_port, viser_port

@@ -15,6 +15,13 @@ def _port(text: str) -> int:
     return port
 
 
+def _niceness(text: str) -> int:
+    nice = int(text)
+    if not 0 <= nice <= 19:
+        raise argparse.ArgumentTypeError(f"niceness {nice} outside 0..19")
+    return nice
+
+
 def add_parsers(subparsers) -> None:
     p = subparsers.add_parser(
         "serve",
@@ -60,6 +67,24 @@ def add_parsers(subparsers) -> None:
             " GET /state's monitor, the ccm_max_eig and ccm_energy traces, the scene's certificate chart)"
         ),
     )
+    p.add_argument(
+        "--monitor-nice",
+        type=_niceness,
+        default=None,
+        help=(
+            "niceness of the monitor's process above the service's (0-19, default 19: it takes what CPU the"
+            " steps and requests leave, and counts the evaluations it skips; 0 on a machine with cores to spare)"
+        ),
+    )
+    p.add_argument(
+        "--sim-process",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help=(
+            "step the loop in a process of its own (default), so that requests and the scene never hold"
+            " it up; --no-sim-process steps it in a thread of the service's process"
+        ),
+    )
     p.set_defaults(func=_serve)
 
 
@@ -79,4 +104,6 @@ def _serve(args: argparse.Namespace) -> int:
         compile=args.compile,
         trace_seconds=args.trace_seconds,
         monitor=args.monitor,
+        sim_process=args.sim_process,
+        **({} if args.monitor_nice is None else {"monitor_nice": args.monitor_nice}),
     )

@@ -31,6 +31,7 @@ import signal
 import sys
 import threading
 import time
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -148,14 +149,18 @@ async def _mixed_client(
 
 
 def _rss_mb(pid: int) -> float | None:
+    """Resident memory of the process and its children (the sim process, the monitor's
+    evaluator, campaign workers) [MB]."""
     try:
         with open(f"/proc/{pid}/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024
+            own = next((int(line.split()[1]) / 1024 for line in f if line.startswith("VmRSS:")), None)
+        tasks = os.listdir(f"/proc/{pid}/task")
+        kids = [int(c) for task in tasks for c in Path(f"/proc/{pid}/task/{task}/children").read_text().split()]
     except OSError:
         return None
-    return None
+    if own is None:
+        return None
+    return own + sum(m for k in kids if (m := _rss_mb(k)) is not None)
 
 
 async def _sample_rss(pid: int, out: list, end: float) -> None:
@@ -332,6 +337,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", default=None, help="checkpoint the started service flies (default: serve's)")
     ap.add_argument("--no-compile", action="store_true", help="start the service with the eager step")
     ap.add_argument("--no-monitor", action="store_true", help="start the service without the certificate monitor")
+    ap.add_argument("--no-sim-process", action="store_true", help="start the service with the loop in a thread of its process")
     ap.add_argument("--mix", choices=("polls", "mixed"), default="polls", help="polls: every client polls and toggles; mixed: roles (see above)")
     ap.add_argument("--twin", choices=("checkpoint", "ude"), default=None, help="fork a twin first: another checkpoint, or the UDE off")
     ap.add_argument(
@@ -361,6 +367,7 @@ def main(argv: list[str] | None = None) -> int:
     if url is None:
         serve_args = (["--checkpoint", args.checkpoint] if args.checkpoint else []) + (["--no-compile"] if args.no_compile else [])
         serve_args += ["--no-monitor"] if args.no_monitor else []
+        serve_args += ["--no-sim-process"] if args.no_sim_process else []
         serve_args += ["--trace-seconds", str(args.trace_seconds)] if args.trace_seconds else []
         proc, _, url, _ = spawn_serve(*serve_args, timeout=240)  # the compiled step builds first
         # keep draining its output so a chatty server never blocks on a full pipe

@@ -113,10 +113,12 @@ def _evaluate(conn, physical: dict, f_b: float, a: float) -> None:
 class LiveMonitor:
     """Evaluates the certificate of ``model`` under ``params``' control law (f_b, a)."""
 
-    def __init__(self, model: CCMModel, params: SimParams, *, rate_hz: float = RATE_HZ) -> None:
+    def __init__(self, model: CCMModel, params: SimParams, *, rate_hz: float = RATE_HZ, nice: int = EVALUATOR_NICE) -> None:
         if not 0 < rate_hz <= 100:
             raise ValueError(f"rate_hz {rate_hz} outside (0, 100]")
-        self.params, self.rate_hz = params, rate_hz
+        if not 0 <= nice <= 19:
+            raise ValueError(f"nice {nice} outside 0..19")
+        self.params, self.rate_hz, self.nice = params, rate_hz, nice
         self._model = self.prepare(model)
         self._jobs: queue.Queue[_Job] = queue.Queue()
         self._idle = threading.Event()
@@ -158,7 +160,7 @@ class LiveMonitor:
         )
         theirs.close()
         try:  # raising a child's niceness needs no privilege
-            nice = min(19, os.getpriority(os.PRIO_PROCESS, 0) + EVALUATOR_NICE)
+            nice = min(19, os.getpriority(os.PRIO_PROCESS, 0) + self.nice)
             os.setpriority(os.PRIO_PROCESS, self._proc.pid, nice)
         except OSError:
             pass  # it exited already: the relay reports it

@@ -202,8 +202,19 @@ class Runner:
         self._api_ids = itertools.count(1)  # disturbance ids, unique over the runner's life
         plan = RunPlan(infos={checkpoint.name: checkpoint})
         plan.ctx.files[checkpoint.name] = (checkpoint.name, checkpoint.sha256)
+        self.changed = threading.Event()  # set at each publish: a reader in another process follows it
         self._live: LiveRun = self._begin(plan, checkpoint.name)
         self.latest = self._publish()
+
+    @property
+    def latest(self) -> Published:
+        """The run as of the last step or command."""
+        return self._latest
+
+    @latest.setter
+    def latest(self, p: Published) -> None:
+        self._latest = p
+        self.changed.set()
 
     def _ring(self) -> Traces:
         # the certificate's columns in every ring: NaN in a twin's, which the monitor does not watch
@@ -257,6 +268,11 @@ class Runner:
                 raise LookupError("no twin is flying: POST /twin forks one")
             a = store.arrays(since=since, signals=signals)
         return {k: v if k == "t" else v[:, 0] for k, v in a.items()}
+
+    def with_rings(self, fn: Callable[[Traces, Traces | None], T]) -> T:
+        """fn(main ring, twin ring or None) under the rings' lock; keep fn short."""
+        with self._trace_lock:
+            return fn(self._traces, self._twin_traces)
 
     def with_traces(self, fn: Callable[[Traces], T], *, run: Run = "main") -> T:
         """fn(the run's trace ring) under the ring's lock, which the sim thread takes to append
@@ -367,6 +383,13 @@ class Runner:
 
         self.call(do)
 
+    def fly(self, doc, models_dir) -> None:
+        """Plan the scenario, shipped name or recording ``doc`` (``server.scenarios``) against
+        the flown loop and start it; PlanError for one the service cannot fly."""
+        from server import scenarios  # it plans against a Runner
+
+        self.start_run(scenarios.plan(doc, self, models_dir))
+
     def _begin(self, plan: RunPlan, key: str) -> LiveRun:
         """Make ``plan`` the run (its loop reset to t = 0), flying checkpoint ``key`` of its ctx,
         and return its record."""
@@ -447,16 +470,12 @@ class Runner:
         """The run's record and its traces (scenario 0: t (N,), each signal (N, *shape)), both up
         to the same step. The rows are copied a few at a time, so the sim thread never waits
         long for the ring; a ring that dropped the oldest rows gives the ones it holds."""
-        rec, store = self.call(lambda: (self._live.record(self._loop.state.i), self._traces))
-        parts, k = [], 0
-        while k < rec.steps:
-            with self._trace_lock:
-                first, rows = store.rows(k, min(k + COPY_ROWS, rec.steps))
-            parts.append(rows)
-            k = first + len(rows["t"]) if len(rows["t"]) else rec.steps
-        empty = store.rows(0, 0)[1]
-        out = {name: np.concatenate([p[name] for p in parts]) for name in empty} if parts else empty
-        return rec, {k: v if k == "t" else v[:, 0] for k, v in out.items()}
+        rec, store = self.record()
+        return rec, copy_rows(store, self._trace_lock, rec.steps)
+
+    def record(self) -> tuple[RunRecord, Traces]:
+        """The run's record at the next step boundary, and the ring its rows are in."""
+        return self.call(lambda: (self._live.record(self._loop.state.i), self._traces))
 
     def fork_twin(
         self,
@@ -679,6 +698,20 @@ def build_loop(
     return loop
 
 
+def copy_rows(store: Traces, lock: threading.Lock, steps: int) -> dict[str, np.ndarray]:
+    """Rows 0..steps-1 of a live ring (those it still holds; scenario 0: t (N,), each signal
+    (N, *shape)), copied a few at a time under ``lock`` so that its writer never waits long."""
+    parts, k = [], 0
+    while k < steps:
+        with lock:
+            first, rows = store.rows(k, min(k + COPY_ROWS, steps))
+        parts.append(rows)
+        k = first + len(rows["t"]) if len(rows["t"]) else steps
+    empty = store.rows(0, 0)[1]
+    out = {name: np.concatenate([p[name] for p in parts]) for name in empty} if parts else empty
+    return {k: v if k == "t" else v[:, 0] for k, v in out.items()}
+
+
 def _check_speed(speed: float) -> float:
     lo, hi = SPEED_RANGE
     if not lo <= speed <= hi:
@@ -688,4 +721,5 @@ def _check_speed(speed: float) -> float:
 
 __all__ = [
     "CheckpointInfo", "Conflict", "LoopNotRunning", "Published", "Run", "RunStatus", "Runner", "ScenarioStatus", "TwinInfo", "build_loop",
+    "copy_rows",
 ]

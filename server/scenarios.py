@@ -34,6 +34,13 @@ class PlanError(ValueError):
         super().__init__(msg)
         self.status, self.loc = status, loc
 
+    def __reduce__(self):  # it crosses from the sim process with its status and loc
+        return _plan_error, (str(self), self.status, self.loc)
+
+
+def _plan_error(msg: str, status: int, loc: tuple) -> PlanError:
+    return PlanError(msg, status=status, loc=loc)
+
 
 class ShippedName(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)

@@ -380,7 +380,7 @@ class Scene:
 
     def _fly_scenario(self) -> None:
         # a PlanError is a ValueError: the client sees its reason
-        self.runner.start_run(scenarios.plan(scenarios.ShippedName(name=self.scenario_pick.value), self.runner, self.models_dir))
+        self.runner.fly(scenarios.ShippedName(name=self.scenario_pick.value), self.models_dir)
 
     def _set_turbulence(self) -> None:
         """Replace the panel's turbulence by one of the slider's intensity (none at 0)."""

@@ -86,6 +86,24 @@ class Traces:
                 self.data[k][row % self.capacity] = v
         self._held.discard(row)
 
+    def write(self, first: int, rows: dict[str, np.ndarray], *, held=()) -> None:
+        """Make this ring a copy of another one's: write ``rows`` (t (N,), signals (N, B, *shape),
+        as ``rows`` gives them) at indices first..first+N-1, and take ``held`` as the rows whose
+        late signals are still to come. Rows already written may be written again (a late fill)."""
+        n = len(rows["t"])
+        idx = (np.arange(first, first + n) % self.capacity).astype(np.int64)
+        self.t[idx] = rows["t"]
+        for k, v in rows.items():
+            if k != "t":
+                self.data[k][idx] = v
+        self.count = max(self.count, first + n)
+        self._held = set(held)
+
+    @property
+    def held(self) -> tuple[int, ...]:
+        """The rows whose late signals are still to come."""
+        return tuple(sorted(self._held))
+
     @property
     def settled(self) -> int:
         """Rows before this index never change again (until overwritten): none is held."""

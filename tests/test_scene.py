@@ -30,7 +30,7 @@ def svc(tmp_path_factory):
     models = models_copy(tmp_path_factory.mktemp("models"))
     model, _ = load_checkpoint(models / FALLBACK_NAME)
     save_checkpoint(models / "authors_f32.pt", model, dtype=torch.float32)  # a second entry for the dropdown
-    with Service(api_port=0, viser_port=0, models_dir=models) as s:
+    with Service(api_port=0, viser_port=0, models_dir=models, monitor_nice=0) as s:  # the evaluator keeps up beside a second test worker
         yield s
 
 

@@ -24,7 +24,6 @@ from slungsim.cli import main as slungsim
 from server import checkpoints as ckpt
 from server.app import Service
 from server.encode import TraceBodies
-import server.monitor
 from server.monitor import EVALUATOR_NICE, LiveMonitor
 from server.testing import models_copy, wait_until
 
@@ -100,12 +99,10 @@ def svc(tmp_path_factory):
     shutil.copy(DEFAULT_CHECKPOINT, models / DEFAULT_CHECKPOINT.name)
     # at its shipped +19 the evaluator gets next to no CPU beside a second busy test worker on
     # two cores (its first evaluation then takes minutes); its niceness is checked above
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(server.monitor, "EVALUATOR_NICE", 0)
-        with Service(api_port=0, viser_port=0, models_dir=models) as s:
-            # the evaluator's start (a fresh interpreter importing torch) is the fixture's, not a test's
-            wait_until(lambda: s.runner.latest.status.monitor.evaluations, timeout=120, what="the first evaluation")
-            yield s
+    with Service(api_port=0, viser_port=0, models_dir=models, monitor_nice=0) as s:
+        # the evaluator's start (a fresh interpreter importing torch) is the fixture's, not a test's
+        wait_until(lambda: s.runner.latest.status.monitor.evaluations, timeout=120, what="the first evaluation")
+        yield s
 
 
 @pytest.fixture
@@ -120,7 +117,8 @@ def _settled(svc) -> None:
     """Every offered row filled, and (paused) /state republished with the last of them."""
     r = svc.runner
     wait_until(lambda: r.with_traces(lambda st: st.settled == st.count), timeout=30, what="the last evaluation")
-    wait_until(lambda: r.latest.status.monitor.evaluations == r._monitor.evaluations, timeout=5, what="/state to show it")
+    filled = lambda: r.with_traces(lambda st: int(np.isfinite(st.arrays(signals=["ccm_max_eig"])["ccm_max_eig"]).sum()))  # noqa: E731
+    wait_until(lambda: r.latest.status.monitor.evaluations == filled(), timeout=5, what="/state to show it")
 
 
 @needs_default

@@ -70,14 +70,15 @@ def test_port_range(flag):
 
 def test_a_failed_compile_falls_back_to_the_eager_step(monkeypatch):
     import server.app as app
+    import server.simhost as simhost
 
-    class NoCompiler(app.ClosedLoop):
+    class NoCompiler(simhost.ClosedLoop):
         def __init__(self, *a, compile: bool = False, **kw):
             if compile:
                 raise RuntimeError("InductorError: no working C++ compiler found")
             super().__init__(*a, **kw)
 
-    monkeypatch.setattr(app, "ClosedLoop", NoCompiler)
-    svc = app.Service(api_port=0, viser_port=0, compile=True)
+    monkeypatch.setattr(simhost, "ClosedLoop", NoCompiler)
+    svc = app.Service(api_port=0, viser_port=0, compile=True, sim_process=False)
     assert not svc.runner._loop.compiled
     assert any("compiled step unavailable" in w and "C++ compiler" in w for w in svc.runner.latest.status.warnings)

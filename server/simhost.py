@@ -1,0 +1,235 @@
+"""The sim process: the ``Runner`` stepping in an interpreter of its own, so that no request,
+scene update or trace download of the service holds its GIL.
+
+``server.simproc.RemoteRunner`` starts it (``python -m server.simhost CMD_FD PUB_FD SETUP``) and
+speaks to it over two socket pairs:
+
+- cmd: the service's commands, each run by a worker thread here (a slow one, a loop build, does
+  not hold up a toggle), answered with the version of the published run that shows its effect;
+- pub: after each publish, the run as published and the trace rows appended since, with the
+  rows whose late certificate values came in since. The service keeps copies of the rings.
+
+Both ends are this package's own processes: the messages are plain pickles (not multiprocessing's,
+which would pass torch tensors as shared-memory handles).
+"""
+
+from __future__ import annotations
+
+import pickle
+import signal
+import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from pathlib import Path
+
+import torch
+from pydantic import BaseModel, ConfigDict
+
+from sim_core.ccm.checkpoint import load_checkpoint
+from sim_core.closed_loop import ClosedLoop
+from sim_core.params import preset as make_preset
+from sim_core.traces import Traces
+
+from server import checkpoints as ckpt
+from server.monitor import EVALUATOR_NICE, LiveMonitor
+from server.runner import COPY_ROWS, Runner
+
+PUBLISH_WAIT_S = 0.1  # the sender's longest sleep without a publish (it notices a stop in this time)
+RPC_THREADS = 4
+
+
+class HostSetup(BaseModel):
+    """What the sim process builds its runner from (``build_runner``'s arguments)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    models_dir: str
+    checkpoint: str
+    trajectory: str
+    preset: str
+    compile: bool
+    trace_capacity: int
+    speed: float
+    warnings: tuple[str, ...] = ()
+    monitor: bool = True
+    monitor_nice: int = EVALUATOR_NICE
+
+
+def build_runner(
+    *, models_dir: Path, checkpoint: str, trajectory: str, preset: str, compile: bool, trace_capacity: int,
+    speed: float, warnings: tuple[str, ...] = (), monitor: bool = True, monitor_nice: int = EVALUATOR_NICE,
+) -> Runner:
+    """The service's runner, its loop built (a compiled step now, not in a real-time period)."""
+    warnings = list(warnings)
+    params = make_preset(preset)
+    model, info = ckpt.load_named(models_dir, checkpoint)
+    loop = _compiled_loop(params, model, trajectory, warnings) if compile else None
+    loop = loop or ClosedLoop(params, model, trajectory=trajectory)
+    watch = LiveMonitor(model, params, nice=monitor_nice) if monitor else None
+    return Runner(loop, checkpoint=info, speed=speed, trace_capacity=trace_capacity, warnings=tuple(warnings), monitor=watch)
+
+
+def _compiled_loop(params, model, trajectory: str, warnings: list[str]) -> ClosedLoop | None:
+    """A loop whose compiled step is built now; None (and a warning) if the build fails."""
+    try:
+        loop = ClosedLoop(params, model, trajectory=trajectory, compile=True)
+        loop.step()
+        loop.reset()
+        return loop
+    except Exception as e:  # noqa: BLE001 - any build failure: fly the eager step instead
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0][:200]
+        warnings.append(f"compiled step unavailable ({type(e).__name__}: {first}); flying the eager step (~5 ms a step)")
+        return None
+
+
+# ----- the rings, as the sender ships them -----
+
+
+@dataclass
+class _Cursor:
+    """How far one ring was shipped: rows before ``sent``, and the held rows among them."""
+
+    ring: Traces
+    sent: int
+    pending: set[int] = field(default_factory=set)
+
+
+def ring_update(ring: Traces | None, cur: _Cursor | None) -> tuple[tuple | None, _Cursor | None]:
+    """(the message part for ``ring``, its new cursor); under the rings' lock. The part is
+    (ring key, new ring?, capacity, batch, [(first, rows), ...], held rows)."""
+    if ring is None:
+        return None, None
+    new = cur is None or cur.ring is not ring
+    if new:
+        cur = _Cursor(ring, sent=max(0, ring.count - ring.capacity))
+    held = set(ring.held)
+    parts = []
+    for r in sorted(cur.pending - held):  # their late values came in
+        if r >= ring.count - ring.capacity:
+            parts.append(ring.rows(r, r + 1, signals=list(ring.late)))
+    hi = min(ring.count, cur.sent + COPY_ROWS)
+    if hi > cur.sent:
+        parts.append(ring.rows(cur.sent, hi, signals=list(ring.data)))
+    cur.pending = {r for r in held if r < hi}
+    cur.sent = hi
+    return (id(ring), new, ring.capacity, ring.batch, parts, sorted(held)), cur
+
+
+def _sender(runner: Runner, pub: Connection, stop: threading.Event) -> None:
+    cursors: list[_Cursor | None] = [None, None]
+    while not stop.is_set():
+        # woken by a publish, or after a while for the late certificate values of a paused run
+        published = runner.changed.wait(PUBLISH_WAIT_S)
+        runner.changed.clear()
+        p = runner.latest  # first: the rings read after it are at least as new
+
+        def grab(main: Traces, twin: Traces | None):
+            parts = []
+            for k, ring in enumerate((main, twin)):
+                part, cursors[k] = ring_update(ring, cursors[k])
+                parts.append(part)
+            return parts
+
+        main, twin = runner.with_rings(grab)
+        if not published and not any(part[4] for part in (main, twin) if part is not None):
+            continue
+        behind = cursors[0].sent < cursors[0].ring.count or (cursors[1] is not None and cursors[1].sent < cursors[1].ring.count)
+        try:
+            pub.send_bytes(pickle.dumps(("pub", p, main, twin)))
+        except (OSError, EOFError):
+            return  # the service is gone
+        if behind:  # more rows than one message takes: the next one goes at once
+            runner.changed.set()
+
+
+# ----- the commands -----
+
+
+def _model(data: bytes | None):
+    return None if data is None else load_checkpoint(data)[0]
+
+
+def _dispatch(runner: Runner, name: str, args: tuple, kwargs: dict):
+    """The runner's method ``name``; models arrive as checkpoint bytes."""
+    if name == "set_model":
+        data, info = args
+        return runner.set_model(_model(data), info)
+    if name == "fork_twin":
+        kwargs = {**kwargs, "model": _model(kwargs.get("model"))}
+        return runner.fork_twin(**kwargs)
+    if name == "record":
+        rec, store = runner.record()
+        return rec, id(store)
+    if name == "plant":
+        return runner.plant
+    if name == "fly":
+        return runner.fly(args[0], Path(args[1]))
+    if name in _COMMANDS:
+        return getattr(runner, name)(*args, **kwargs)
+    raise AttributeError(f"the sim process has no command {name!r}")
+
+
+_COMMANDS = frozenset({
+    "set_ude", "toggle_ude", "pause", "resume", "set_speed", "reset", "add_disturbance", "remove_disturbance",
+    "clear_disturbances", "end_twin",
+})
+
+
+def _answer(cmd: Connection, lock: threading.Lock, runner: Runner, req: tuple) -> None:
+    rid, name, args, kwargs = req
+    try:
+        reply = (rid, True, _dispatch(runner, name, args, kwargs))
+    except Exception as e:  # noqa: BLE001 - the caller gets it, as in its own thread
+        reply = (rid, False, e)
+    reply = (*reply, runner.latest.version)
+    try:
+        data = pickle.dumps(reply)
+    except Exception as e:  # noqa: BLE001 - an error that does not pickle goes as its text
+        data = pickle.dumps((rid, False, RuntimeError(f"{type(reply[2]).__name__}: {reply[2]}"), reply[3]))
+        del e
+    with lock:
+        try:
+            cmd.send_bytes(data)
+        except (OSError, EOFError):
+            pass
+
+
+def main(cmd_fd: int, pub_fd: int, setup: HostSetup) -> int:
+    torch.set_num_threads(1)
+    cmd, pub = Connection(cmd_fd), Connection(pub_fd)
+    try:
+        runner = build_runner(**{**setup.model_dump(), "models_dir": Path(setup.models_dir)})
+    except Exception as e:  # noqa: BLE001 - the service reports it and does not start
+        pub.send_bytes(pickle.dumps(("error", f"{type(e).__name__}: {e}")))
+        return 1
+    runner.start()
+    stop = threading.Event()
+    sender = threading.Thread(target=_sender, args=(runner, pub, stop), name="slungsim-publish", daemon=True)
+    sender.start()
+    lock = threading.Lock()
+    with ThreadPoolExecutor(RPC_THREADS, thread_name_prefix="slungsim-command") as pool:
+        while True:
+            try:
+                req = pickle.loads(cmd.recv_bytes())
+            except (EOFError, OSError):
+                break  # the service is gone
+            if req == "stop":
+                break
+            pool.submit(_answer, cmd, lock, runner, req)
+    runner.stop()
+    runner.changed.set()
+    stop.set()
+    sender.join(2.0)
+    try:  # the last word: the run as it stopped
+        pub.send_bytes(pickle.dumps(("pub", runner.latest, None, None)))
+        pub.send_bytes(pickle.dumps(("stopped",)))
+    except (OSError, EOFError):
+        pass
+    return 0
+
+
+if __name__ == "__main__":
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C reaches the whole group: the service stops us
+    sys.exit(main(int(sys.argv[1]), int(sys.argv[2]), HostSetup.model_validate_json(sys.argv[3])))
