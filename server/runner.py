@@ -28,7 +28,7 @@ from sim_core.traces import CERTIFICATE_SIGNALS, Traces
 from sim_core.twin import Lockstep, fork, prepare
 
 from server.liverun import LiveRun, RunPlan, RunRecord, plant_overrides
-from server.monitor import LiveMonitor, MonitorStatus
+from server.monitor import LiveMonitor, MonitorStatus, Watched
 
 T = TypeVar("T")
 
@@ -437,8 +437,12 @@ class Runner:
     def clear_disturbances(self) -> None:
         self.call(lambda: self._live.clear(self._loop))
 
-    def set_model(self, model: CCMModel, info: CheckpointInfo) -> None:
-        watched = None if self._monitor is None else self._monitor.prepare(model)  # a copy: not in the sim thread
+    def set_model(self, model: CCMModel, info: CheckpointInfo, *, watched: Watched | None = None) -> None:
+        """Fly ``model`` from the next step; watched: its ``LiveMonitor.prepare``, if made already."""
+        if self._monitor is None:
+            watched = None
+        elif watched is None:
+            watched = self._monitor.prepare(model)  # a copy: not in the sim thread
 
         def do() -> None:
             self._live.swap(self._loop, model, info)

@@ -15,6 +15,7 @@ which would pass torch tensors as shared-memory handles).
 
 from __future__ import annotations
 
+import collections
 import pickle
 import signal
 import sys
@@ -28,16 +29,18 @@ import torch
 from pydantic import BaseModel, ConfigDict
 
 from sim_core.ccm.checkpoint import load_checkpoint
+from sim_core.ccm.model import CCMModel
 from sim_core.closed_loop import ClosedLoop
 from sim_core.params import preset as make_preset
 from sim_core.traces import Traces
 
 from server import checkpoints as ckpt
-from server.monitor import EVALUATOR_NICE, LiveMonitor
-from server.runner import COPY_ROWS, Runner
+from server.monitor import EVALUATOR_NICE, LiveMonitor, Watched
+from server.runner import COPY_ROWS, CheckpointInfo, Runner
 
 PUBLISH_WAIT_S = 0.1  # the sender's longest sleep without a publish (it notices a stop in this time)
 RPC_THREADS = 4
+MODEL_CACHE = 8
 
 
 class HostSetup(BaseModel):
@@ -147,17 +150,37 @@ def _sender(runner: Runner, pub: Connection, stop: threading.Event) -> None:
 # ----- the commands -----
 
 
-def _model(data: bytes | None):
-    return None if data is None else load_checkpoint(data)[0]
+class _Models:
+    """The checkpoints this process loaded, by sha256: a swap back and forth between a few loads
+    each once (a load is ~10 ms of Python, which the sim thread would wait on for the GIL)."""
+
+    def __init__(self, size: int = MODEL_CACHE) -> None:
+        self.size, self._lock = size, threading.Lock()
+        self._have: collections.OrderedDict[str, tuple[CCMModel, Watched]] = collections.OrderedDict()
+
+    def get(self, data: bytes, info: CheckpointInfo) -> tuple[CCMModel, Watched]:
+        with self._lock:
+            hit = self._have.get(info.sha256)
+            if hit is not None:
+                self._have.move_to_end(info.sha256)
+                return hit
+        got = (load_checkpoint(data)[0], Watched(data))
+        with self._lock:
+            self._have[info.sha256] = got
+            while len(self._have) > self.size:
+                self._have.popitem(last=False)
+        return got
 
 
-def _dispatch(runner: Runner, name: str, args: tuple, kwargs: dict):
+def _dispatch(runner: Runner, models: _Models, name: str, args: tuple, kwargs: dict):
     """The runner's method ``name``; models arrive as checkpoint bytes."""
     if name == "set_model":
         data, info = args
-        return runner.set_model(_model(data), info)
+        model, watched = models.get(data, info)
+        return runner.set_model(model, info, watched=watched)
     if name == "fork_twin":
-        kwargs = {**kwargs, "model": _model(kwargs.get("model"))}
+        data, info = kwargs.get("model"), kwargs.get("info")
+        kwargs = {**kwargs, "model": None if data is None else models.get(data, info)[0]}
         return runner.fork_twin(**kwargs)
     if name == "record":
         rec, store = runner.record()
@@ -177,10 +200,10 @@ _COMMANDS = frozenset({
 })
 
 
-def _answer(cmd: Connection, lock: threading.Lock, runner: Runner, req: tuple) -> None:
+def _answer(cmd: Connection, lock: threading.Lock, runner: Runner, models: _Models, req: tuple) -> None:
     rid, name, args, kwargs = req
     try:
-        reply = (rid, True, _dispatch(runner, name, args, kwargs))
+        reply = (rid, True, _dispatch(runner, models, name, args, kwargs))
     except Exception as e:  # noqa: BLE001 - the caller gets it, as in its own thread
         reply = (rid, False, e)
     reply = (*reply, runner.latest.version)
@@ -196,8 +219,14 @@ def _answer(cmd: Connection, lock: threading.Lock, runner: Runner, req: tuple) -
             pass
 
 
+SWITCH_S = 0.0005  # the GIL back to the sim thread within half a millisecond of its asking
+
+
 def main(cmd_fd: int, pub_fd: int, setup: HostSetup) -> int:
     torch.set_num_threads(1)
+    # A command's checkpoint load or a loop build holds the GIL for its Python: at the default
+    # 5 ms interval the sim thread would wait half a period for it.
+    sys.setswitchinterval(SWITCH_S)
     cmd, pub = Connection(cmd_fd), Connection(pub_fd)
     try:
         runner = build_runner(**{**setup.model_dump(), "models_dir": Path(setup.models_dir)})
@@ -208,7 +237,7 @@ def main(cmd_fd: int, pub_fd: int, setup: HostSetup) -> int:
     stop = threading.Event()
     sender = threading.Thread(target=_sender, args=(runner, pub, stop), name="slungsim-publish", daemon=True)
     sender.start()
-    lock = threading.Lock()
+    lock, models = threading.Lock(), _Models()
     with ThreadPoolExecutor(RPC_THREADS, thread_name_prefix="slungsim-command") as pool:
         while True:
             try:
@@ -217,7 +246,7 @@ def main(cmd_fd: int, pub_fd: int, setup: HostSetup) -> int:
                 break  # the service is gone
             if req == "stop":
                 break
-            pool.submit(_answer, cmd, lock, runner, req)
+            pool.submit(_answer, cmd, lock, runner, models, req)
     runner.stop()
     runner.changed.set()
     stop.set()
