@@ -162,9 +162,12 @@ def test_paper_effect_live_ude_off_twin_drifts(fast):
     fast.post("/reset", json={"trajectory": "figure8", "seed": 0}).raise_for_status()
     fast.post("/ude/toggle", json={"enabled": True}).raise_for_status()
     fast.post("/speed", json={"speed": 10.0}).raise_for_status()
+    run_to(fast, 9.8)
+    fast.post("/speed", json={"speed": 1.0}).raise_for_status()  # the fork's request lands within 0.5 s of sim time
     run_to(fast, 10.0)
     fork = fast.post("/twin", json={"variant": {"ude_enabled": False}}).json()["twin"]
     assert 10.0 <= fork["forked_at_t"] < 10.5
+    fast.post("/speed", json={"speed": 10.0}).raise_for_status()
     run_to(fast, fork["forked_at_t"] + 30.0)
     fast.post("/pause").raise_for_status()
     s = state(fast)
