@@ -17,7 +17,9 @@ timeline of pushes, winds and swaps) while the clients load the service.
 Starts its own ``serve`` process on free ports (or targets --url) and runs the clients at a
 lower priority than the server (--nice), then prints the loop's real-time factor and missed
 deadlines over the run and the request latencies; the last line is JSON. Targets: missed
-deadlines <= 1 % of steps, p99 latency < 50 ms.
+deadlines <= 1 % of steps, p99 latency < 50 ms. A probe process beside the clients, at the
+service's niceness, reads /state one request at a time: its latencies (``latency_ms.probe``)
+are the service's own, where the clients' include their wait for the CPU they yield.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import json
 import os
 import random
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -38,6 +41,8 @@ import numpy as np
 
 from server.testing import spawn_serve
 
+PROBE_START_S = 2.0  # the bench's start-up transient
+PROBE_EVERY_S = 0.05
 SERVE_TRACE_SECONDS = 600.0  # serve --trace-seconds default (server.runner.TRACE_CAPACITY at 100 Hz)
 
 POLL_KINDS = ("state", "traces")
@@ -317,6 +322,26 @@ async def _bench(
     }
 
 
+def _probe(url: str, duration: float) -> dict:
+    """One client that reads /state every PROBE_EVERY_S, one request at a time: the service's
+    latency without the generator's own queueing (it runs at the service's niceness)."""
+    time.sleep(PROBE_START_S)
+    lat = []
+    with httpx.Client(base_url=url, timeout=30.0) as c:
+        end = time.monotonic() + duration
+        while time.monotonic() < end:
+            t0 = time.perf_counter()
+            try:
+                c.get("/state").raise_for_status()
+            except httpx.HTTPError:
+                continue
+            lat.append((time.perf_counter() - t0) * 1e3)
+            time.sleep(PROBE_EVERY_S)
+    a = np.asarray(lat)
+    return {"n": len(a), "p50": round(float(np.percentile(a, 50)), 2) if len(a) else None,
+            "p99": round(float(np.percentile(a, 99)), 2) if len(a) else None}
+
+
 def _read_document(path: str) -> dict:
     import yaml
 
@@ -351,7 +376,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--nice", type=int, default=10, help="niceness of the load generator itself (the served process keeps its own)"
     )
+    ap.add_argument(
+        "--probe", metavar="URL", default=None,
+        help="only the probe client (one /state at a time) against URL for --duration s; its JSON on stdout (the bench starts one itself)",
+    )
     args = ap.parse_args(argv)
+    if args.probe is not None:
+        print(json.dumps(_probe(args.probe, args.duration)))
+        return 0
     if not (1 <= args.clients <= 1000 and 0 < args.duration <= 3600 and args.interval > 0 and args.toggle_every > 0):
         ap.error("clients 1..1000, duration (0, 3600], interval and toggle-every > 0")
     campaign = None
@@ -372,6 +404,11 @@ def main(argv: list[str] | None = None) -> int:
         proc, _, url, _ = spawn_serve(*serve_args, timeout=240)  # the compiled step builds first
         # keep draining its output so a chatty server never blocks on a full pipe
         threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
+    # the probe keeps this niceness: its latencies are the service's, not the generator's
+    probe = subprocess.Popen(
+        [sys.executable, "-m", "server.loadbench", "--probe", url, "--duration", str(args.duration)],
+        stdout=subprocess.PIPE, text=True,
+    )
     # Real clients run elsewhere; on a small machine the generator yields the CPU to the server
     # it measures (its own latencies then include its own waits: pessimistic, not flattering).
     os.nice(args.nice)
@@ -391,7 +428,12 @@ def main(argv: list[str] | None = None) -> int:
                 scenario=args.scenario,
             )
         )
+        try:
+            res["latency_ms"]["probe"] = json.loads(probe.communicate(timeout=PROBE_START_S + 30)[0])
+        except (subprocess.TimeoutExpired, ValueError):
+            res["latency_ms"]["probe"] = None
     finally:
+        probe.kill()
         if proc is not None:
             proc.send_signal(signal.SIGINT)
             proc.wait(30)
@@ -407,6 +449,8 @@ def main(argv: list[str] | None = None) -> int:
         f" ({100 * res['missed_fraction']:.2f} %), lag resets {res['lag_resets']}"
     )
     print(f"latency p50 {lat['p50']} ms, p99 {lat['p99']} ms, max {lat['max']} ms; polls p99 {lat['poll_p99']} ms")
+    if (pr := lat["probe"]) is not None:
+        print(f"probe (one /state at a time, at the service's niceness): {pr['n']} requests, p50 {pr['p50']} ms, p99 {pr['p99']} ms")
     if res["monitor"]:
         m = res["monitor"]
         print(f"certificate monitor {m['rate_hz']} Hz at the end, {m['evaluations']} evaluations, {m['skipped']} skipped")
