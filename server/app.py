@@ -1,4 +1,5 @@
-"""Wiring of the live service: sim runner + viser scene + FastAPI in one process, and ``serve``.
+"""Wiring of the live service: the viser scene and FastAPI in this process, the runner in the
+sim process (``server.simproc``; or in a thread here), and ``serve``.
 
 ``Service`` is what ``serve`` runs and what the tests start on free ports (port 0).
 """
