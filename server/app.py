@@ -92,15 +92,16 @@ class Service:
                 warnings.append(fallback)
         if not 1 <= trace_seconds <= 3600:
             raise ValueError(f"trace_seconds {trace_seconds} outside [1, 3600]")
-        ckpt.load_named(models_dir, checkpoint)  # a bad name or file is refused here, before a process starts
         setup = HostSetup(
             models_dir=str(models_dir), checkpoint=checkpoint, trajectory=trajectory, preset=preset, compile=compile,
             trace_capacity=int(round(trace_seconds / make_preset(preset).dt)), speed=speed, warnings=tuple(warnings),
             monitor=monitor, monitor_nice=monitor_nice,
         )
-        self.runner: Runner | RemoteRunner = (
-            RemoteRunner(setup) if sim_process else build_runner(**{**setup.model_dump(), "models_dir": models_dir})
-        )
+        if sim_process:
+            ckpt.load_named(models_dir, checkpoint)  # a bad name or file is refused here, before a process starts
+            self.runner: Runner | RemoteRunner = RemoteRunner(setup)
+        else:
+            self.runner = build_runner(**{**setup.model_dump(), "models_dir": models_dir})
         self.campaigns = Campaigns(models_dir)
         self._api_port, self._viser_port = api_port, viser_port
         self.viser: viser.ViserServer | None = None

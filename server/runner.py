@@ -267,7 +267,7 @@ class Runner:
             if store is None:
                 raise LookupError("no twin is flying: POST /twin forks one")
             a = store.arrays(since=since, signals=signals)
-        return {k: v if k == "t" else v[:, 0] for k, v in a.items()}
+        return scenario0(a)
 
     def with_rings(self, fn: Callable[[Traces, Traces | None], T]) -> T:
         """fn(main ring, twin ring or None) under the rings' lock; keep fn short."""
@@ -713,7 +713,12 @@ def copy_rows(store: Traces, lock: threading.Lock, steps: int) -> dict[str, np.n
         k = first + len(rows["t"]) if len(rows["t"]) else steps
     empty = store.rows(0, 0)[1]
     out = {name: np.concatenate([p[name] for p in parts]) for name in empty} if parts else empty
-    return {k: v if k == "t" else v[:, 0] for k, v in out.items()}
+    return scenario0(out)
+
+
+def scenario0(a: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Ring arrays (t (N,), each signal (N, B, *shape)) of scenario 0: each (N, *shape)."""
+    return {k: v if k == "t" else v[:, 0] for k, v in a.items()}
 
 
 def _check_speed(speed: float) -> float:
@@ -725,5 +730,5 @@ def _check_speed(speed: float) -> float:
 
 __all__ = [
     "CheckpointInfo", "Conflict", "LoopNotRunning", "Published", "Run", "RunStatus", "Runner", "ScenarioStatus", "TwinInfo", "build_loop",
-    "copy_rows",
+    "copy_rows", "scenario0",
 ]

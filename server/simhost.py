@@ -101,11 +101,11 @@ class _Cursor:
 
 def ring_update(ring: Traces | None, cur: _Cursor | None) -> tuple[tuple | None, _Cursor | None]:
     """(the message part for ``ring``, its new cursor); under the rings' lock. The part is
-    (ring key, new ring?, capacity, batch, [(first, rows), ...], held rows)."""
+    (ring key, capacity, batch, [(first, rows), ...], held rows); the cursor holds the ring, so
+    its key (its id) is not reused while the copy follows it."""
     if ring is None:
         return None, None
-    new = cur is None or cur.ring is not ring
-    if new:
+    if cur is None or cur.ring is not ring:
         cur = _Cursor(ring, sent=max(0, ring.count - ring.capacity))
     held = set(ring.held)
     parts = []
@@ -117,7 +117,7 @@ def ring_update(ring: Traces | None, cur: _Cursor | None) -> tuple[tuple | None,
         parts.append(ring.rows(cur.sent, hi, signals=list(ring.data)))
     cur.pending = {r for r in held if r < hi}
     cur.sent = hi
-    return (id(ring), new, ring.capacity, ring.batch, parts, sorted(held)), cur
+    return (id(ring), ring.capacity, ring.batch, parts, sorted(held)), cur
 
 
 def _sender(runner: Runner, pub: Connection, stop: threading.Event) -> None:
@@ -136,7 +136,7 @@ def _sender(runner: Runner, pub: Connection, stop: threading.Event) -> None:
             return parts
 
         main, twin = runner.with_rings(grab)
-        if not published and not any(part[4] for part in (main, twin) if part is not None):
+        if not published and not any(part[3] for part in (main, twin) if part is not None):  # no rows
             continue
         behind = cursors[0].sent < cursors[0].ring.count or (cursors[1] is not None and cursors[1].sent < cursors[1].ring.count)
         try:
@@ -209,9 +209,8 @@ def _answer(cmd: Connection, lock: threading.Lock, runner: Runner, models: _Mode
     reply = (*reply, runner.latest.version)
     try:
         data = pickle.dumps(reply)
-    except Exception as e:  # noqa: BLE001 - an error that does not pickle goes as its text
+    except Exception:  # noqa: BLE001 - an error that does not pickle goes as its text
         data = pickle.dumps((rid, False, RuntimeError(f"{type(reply[2]).__name__}: {reply[2]}"), reply[3]))
-        del e
     with lock:
         try:
             cmd.send_bytes(data)

@@ -29,7 +29,7 @@ from sim_core.ccm.model import CCMModel
 from sim_core.params import PhysicalParams
 from sim_core.traces import CERTIFICATE_SIGNALS, Traces
 
-from server.runner import COMMAND_TIMEOUT_S, CheckpointInfo, LoopNotRunning, Published, Run, copy_rows
+from server.runner import COMMAND_TIMEOUT_S, CheckpointInfo, LoopNotRunning, Published, Run, copy_rows, scenario0
 from server.simhost import HostSetup
 
 T = TypeVar("T")
@@ -99,8 +99,6 @@ class RemoteRunner:
         for t in self._threads:
             t.join(timeout)
         self._lost("the sim loop stopped")
-        if self._latest is not None and self._latest.status.state != "stopped":
-            self._latest = _stopped(self._latest)
         for c in (self._cmd, self._pub):
             c.close()
         self._proc = None
@@ -129,8 +127,7 @@ class RemoteRunner:
 
     def traces(self, *, since: float | None, signals: list[str], run: Run = "main") -> dict[str, np.ndarray]:
         """As ``Runner.traces``."""
-        a = self.with_traces(lambda st: st.arrays(since=since, signals=signals), run=run)
-        return {k: v if k == "t" else v[:, 0] for k, v in a.items()}
+        return scenario0(self.with_traces(lambda st: st.arrays(since=since, signals=signals), run=run))
 
     def with_traces(self, fn: Callable[[Traces], T], *, run: Run = "main") -> T:
         """As ``Runner.with_traces``, on this process's copy of the ring."""
@@ -270,13 +267,12 @@ class RemoteRunner:
 
 
 def _apply(have: tuple[int, Traces] | None, part: tuple) -> tuple[int, Traces]:
-    key, new, capacity, batch, rows, held = part
-    if new or have is None or have[0] != key:
+    key, capacity, batch, rows, held = part
+    if have is None or have[0] != key:  # another ring there (a reset): a fresh copy
         have = (key, Traces(capacity, batch, late=CERTIFICATE_SIGNALS))
-    ring = have[1]
     for first, r in rows:
-        ring.write(first, r)
-    ring.write(ring.count, {"t": np.empty(0)}, held=held)
+        have[1].write(first, r)
+    have[1].held = held
     return have
 
 

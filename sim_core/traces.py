@@ -86,10 +86,10 @@ class Traces:
                 self.data[k][row % self.capacity] = v
         self._held.discard(row)
 
-    def write(self, first: int, rows: dict[str, np.ndarray], *, held=()) -> None:
+    def write(self, first: int, rows: dict[str, np.ndarray]) -> None:
         """Make this ring a copy of another one's: write ``rows`` (t (N,), signals (N, B, *shape),
-        as ``rows`` gives them) at indices first..first+N-1, and take ``held`` as the rows whose
-        late signals are still to come. Rows already written may be written again (a late fill)."""
+        as ``rows`` gives them) at indices first..first+N-1. Rows already written may be written
+        again (a late fill); ``held`` is set apart."""
         n = len(rows["t"])
         idx = (np.arange(first, first + n) % self.capacity).astype(np.int64)
         self.t[idx] = rows["t"]
@@ -97,12 +97,15 @@ class Traces:
             if k != "t":
                 self.data[k][idx] = v
         self.count = max(self.count, first + n)
-        self._held = set(held)
 
     @property
     def held(self) -> tuple[int, ...]:
-        """The rows whose late signals are still to come."""
+        """The rows whose late signals are still to come (a copy of a ring sets its source's)."""
         return tuple(sorted(self._held))
+
+    @held.setter
+    def held(self, rows) -> None:
+        self._held = set(rows)
 
     @property
     def settled(self) -> int:
