@@ -84,9 +84,13 @@ def test_ude_switch_takes_effect(page, svc, artifacts_dir):
 
 
 def _cyan(img: np.ndarray) -> int:
-    """Pixels of the twin's cyan (rotors, payload, trail): no main-run body has that hue."""
+    """Pixels of the twin's cyan (rotors, payload, trail): no main-run body has that hue.
+
+    Green and blue nearly equal: the blue drone's lit rotors also pass the first two tests
+    (about (110, 160, 220)) and drew 117 such pixels in one run with no twin.
+    """
     r, g, b = img[..., 0], img[..., 1], img[..., 2]
-    return int(((g > 150) & (g - r > 45) & (b - r > 45)).sum())
+    return int(((g > 150) & (g - r > 45) & (b - r > 45) & (b - g < 30)).sum())
 
 
 def test_twin_forked_from_the_panel_is_drawn_and_ends(page, svc, artifacts_dir):
