@@ -22,6 +22,7 @@ from sim_core import assets
 from sim_core.params import preset as make_preset
 
 from server import checkpoints as ckpt
+from server import priority
 from server.api import create_app
 from server.campaign_jobs import Campaigns
 from server.monitor import EVALUATOR_NICE
@@ -61,7 +62,9 @@ class Service:
     monitor: evaluate the contraction certificate along the run (``server.monitor``), in a
     process at monitor_nice above the service's (19, the lowest priority: the steps come first).
     sim_process: step the loop in a process of its own (``server.simproc``); False: in a thread
-    of this one, where ``runner.call`` and the loop itself are at hand (tests).
+    of this one, where ``runner.call`` and the loop itself are at hand (tests). sim_priority: the
+    sim thread's SCHED_FIFO priority, 0 for normal scheduling (``server.priority``; None: its
+    default, 10 or $SLUNGSIM_SIM_PRIORITY).
 
     Its campaigns (and the monitor) run in spawned processes, which import the main module
     again: a script that starts a Service does so under ``if __name__ == "__main__":``."""
@@ -82,6 +85,7 @@ class Service:
         monitor: bool = True,
         monitor_nice: int = EVALUATOR_NICE,
         sim_process: bool = True,
+        sim_priority: int | None = None,
     ) -> None:
         models_dir = assets.models_dir() if models_dir is None else models_dir
         self.host, self.models_dir = host, models_dir
@@ -96,6 +100,7 @@ class Service:
             models_dir=str(models_dir), checkpoint=checkpoint, trajectory=trajectory, preset=preset, compile=compile,
             trace_capacity=int(round(trace_seconds / make_preset(preset).dt)), speed=speed, warnings=tuple(warnings),
             monitor=monitor, monitor_nice=monitor_nice,
+            priority=priority.default_priority() if sim_priority is None else priority.check_priority(sim_priority),
         )
         if sim_process:
             ckpt.load_named(models_dir, checkpoint)  # a bad name or file is refused here, before a process starts
@@ -206,8 +211,12 @@ def serve(*, compile: bool = True, **options) -> int:
     except (OSError, ValueError, LookupError, RuntimeError) as e:  # CheckpointError is a ValueError
         print(f"slungsim serve: {e}", file=sys.stderr)
         return 2
+    deadline = time.monotonic() + 2.0  # the sim thread says how it is scheduled at its first publish
+    while svc.runner.latest.status.scheduling.endswith("(not started)") and time.monotonic() < deadline:
+        time.sleep(0.02)
     st = svc.runner.latest.status
     print(f"slungsim: flying {st.trajectory} ({st.preset} preset) with {st.checkpoint.name}", flush=True)
+    print(f"slungsim: the sim thread is scheduled {st.scheduling}", flush=True)
     for w in st.warnings:
         print(f"slungsim: warning: {w}", flush=True)
     print(f"  scene  {svc.viser_url}", flush=True)

@@ -7,6 +7,9 @@ import argparse
 from sim_core.params import PRESET_NAMES
 from sim_core.reference import TRAJECTORIES
 
+from server.priority import ENV as PRIORITY_ENV
+from server.priority import SIM_PRIORITY, check_priority
+
 
 def _port(text: str) -> int:
     port = int(text)
@@ -20,6 +23,13 @@ def _niceness(text: str) -> int:
     if not 0 <= nice <= 19:
         raise argparse.ArgumentTypeError(f"niceness {nice} outside 0..19")
     return nice
+
+
+def _sim_priority(text: str) -> int:
+    try:
+        return check_priority(int(text))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def add_parsers(subparsers) -> None:
@@ -85,6 +95,17 @@ def add_parsers(subparsers) -> None:
             " it up; --no-sim-process steps it in a thread of the service's process"
         ),
     )
+    p.add_argument(
+        "--sim-priority",
+        type=_sim_priority,
+        default=None,
+        metavar="N",
+        help=(
+            f"SCHED_FIFO priority of the sim thread (1-99, default {SIM_PRIORITY} or ${PRIORITY_ENV}; 0: normal"
+            " scheduling): a preempted step misses its deadline on a loaded machine. Linux grants it to root"
+            " or CAP_SYS_NICE; otherwise the loop runs at normal priority and GET /state's scheduling says why"
+        ),
+    )
     p.set_defaults(func=_serve)
 
 
@@ -105,5 +126,6 @@ def _serve(args: argparse.Namespace) -> int:
         trace_seconds=args.trace_seconds,
         monitor=args.monitor,
         sim_process=args.sim_process,
+        sim_priority=args.sim_priority,
         **({} if args.monitor_nice is None else {"monitor_nice": args.monitor_nice}),
     )

@@ -29,6 +29,7 @@ from sim_core.twin import Lockstep, fork, prepare
 
 from server.liverun import LiveRun, RunPlan, RunRecord, plant_overrides
 from server.monitor import LiveMonitor, MonitorStatus, Watched
+from server.priority import ask_realtime, check_priority
 
 T = TypeVar("T")
 
@@ -101,6 +102,9 @@ class RunStatus(BaseModel):
     missed_deadlines: int = Field(description="steps that finished after the next step was due")
     lag_resets: int = Field(description="times the loop gave up catching up and restarted its clock")
     step_ms: float = Field(description="mean compute time of one step (EMA) [ms]")
+    scheduling: str = Field(
+        "normal", description="how the sim thread is scheduled: 'SCHED_FIFO N', or 'normal' and why (server.priority)"
+    )
     trajectory: str
     seed: int
     preset: str
@@ -162,7 +166,8 @@ class Runner:
 
     speed: sim seconds per wall second. max_lag_s: past this much delay the loop stops
     trying to catch up and restarts its clock (counted in ``lag_resets``). monitor: evaluates
-    the contraction certificate of the main run's steps (``server.monitor``).
+    the contraction certificate of the main run's steps (``server.monitor``). priority: the
+    sim thread's SCHED_FIFO priority (``server.priority``; 0: normal scheduling).
     """
 
     def __init__(
@@ -175,8 +180,11 @@ class Runner:
         max_lag_s: float = 0.5,
         warnings: tuple[str, ...] = (),
         monitor: LiveMonitor | None = None,
+        priority: int = 0,
     ) -> None:
         self._loop = loop
+        self._priority = check_priority(priority)
+        self._scheduling = "normal (not started)"
         self._monitor = monitor
         self._watched_sha = checkpoint.sha256  # the controller the monitor evaluates
         self._trace_capacity = trace_capacity
@@ -546,6 +554,7 @@ class Runner:
 
     def _run(self) -> None:
         torch.set_num_threads(1)  # one core for the sim; intra-op threads only add overhead here
+        self._scheduling = ask_realtime(self._priority)
         self._clock.rebase(time.perf_counter())
         while not self._stop.is_set():
             if self._paused:
@@ -664,6 +673,7 @@ class Runner:
             missed_deadlines=self._missed,
             lag_resets=self._lag_resets,
             step_ms=self._step_ms,
+            scheduling=self._scheduling,
             trajectory=loop.trajectory,
             seed=loop.seed,
             preset=loop.params.preset,

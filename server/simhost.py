@@ -36,6 +36,7 @@ from sim_core.traces import Traces
 
 from server import checkpoints as ckpt
 from server.monitor import EVALUATOR_NICE, LiveMonitor, Watched
+from server.priority import ask_realtime
 from server.runner import COPY_ROWS, CheckpointInfo, Runner
 
 PUBLISH_WAIT_S = 0.1  # the sender's longest sleep without a publish (it notices a stop in this time)
@@ -58,11 +59,13 @@ class HostSetup(BaseModel):
     warnings: tuple[str, ...] = ()
     monitor: bool = True
     monitor_nice: int = EVALUATOR_NICE
+    priority: int = 0
 
 
 def build_runner(
     *, models_dir: Path, checkpoint: str, trajectory: str, preset: str, compile: bool, trace_capacity: int,
     speed: float, warnings: tuple[str, ...] = (), monitor: bool = True, monitor_nice: int = EVALUATOR_NICE,
+    priority: int = 0,
 ) -> Runner:
     """The service's runner, its loop built (a compiled step now, not in a real-time period)."""
     warnings = list(warnings)
@@ -71,7 +74,10 @@ def build_runner(
     loop = _compiled_loop(params, model, trajectory, warnings) if compile else None
     loop = loop or ClosedLoop(params, model, trajectory=trajectory)
     watch = LiveMonitor(model, params, nice=monitor_nice) if monitor else None
-    return Runner(loop, checkpoint=info, speed=speed, trace_capacity=trace_capacity, warnings=tuple(warnings), monitor=watch)
+    return Runner(
+        loop, checkpoint=info, speed=speed, trace_capacity=trace_capacity, warnings=tuple(warnings), monitor=watch,
+        priority=priority,
+    )
 
 
 def _compiled_loop(params, model, trajectory: str, warnings: list[str]) -> ClosedLoop | None:
@@ -120,7 +126,9 @@ def ring_update(ring: Traces | None, cur: _Cursor | None) -> tuple[tuple | None,
     return (id(ring), ring.capacity, ring.batch, parts, sorted(held)), cur
 
 
-def _sender(runner: Runner, pub: Connection, stop: threading.Event) -> None:
+def _sender(runner: Runner, pub: Connection, stop: threading.Event, priority: int) -> None:
+    # as the sim thread: preempted while it pickles, it would hold the GIL the sim thread waits for
+    ask_realtime(priority)
     cursors: list[_Cursor | None] = [None, None]
     while not stop.is_set():
         # woken by a publish, or after a while for the late certificate values of a paused run
@@ -234,7 +242,7 @@ def main(cmd_fd: int, pub_fd: int, setup: HostSetup) -> int:
         return 1
     runner.start()
     stop = threading.Event()
-    sender = threading.Thread(target=_sender, args=(runner, pub, stop), name="slungsim-publish", daemon=True)
+    sender = threading.Thread(target=_sender, args=(runner, pub, stop, setup.priority), name="slungsim-publish", daemon=True)
     sender.start()
     lock, models = threading.Lock(), _Models()
     with ThreadPoolExecutor(RPC_THREADS, thread_name_prefix="slungsim-command") as pool:

@@ -1,0 +1,57 @@
+"""Real-time scheduling for the threads that keep the loop's deadlines.
+
+On a loaded machine a step at normal (CFS) priority is preempted now and then for a time slice
+of another process: it then takes ~10 ms instead of ~3 and misses its deadline. Under SCHED_FIFO
+the sim thread runs the moment its period comes and is not preempted by normal processes.
+
+Linux grants it to root or to a process with CAP_SYS_NICE (``docker run --cap-add SYS_NICE``);
+elsewhere the threads keep normal scheduling and ``/state`` says why. SCHED_RESET_ON_FORK keeps
+the privilege from the threads and processes these threads start (a compile's workers, the
+monitor's evaluator). The kernel's real-time throttling (``kernel.sched_rt_runtime_us``, 95 % by
+default) leaves the rest of a core to others even if a step runs away.
+"""
+
+from __future__ import annotations
+
+import os
+
+SIM_PRIORITY = 10  # SCHED_FIFO priority (1-99) of the sim and publish threads; 0: normal scheduling
+MIN_CPUS = 2  # on one core a loop that cannot keep up would leave the service 5 % of it
+ENV = "SLUNGSIM_SIM_PRIORITY"  # overrides SIM_PRIORITY as the serve default (the test suite's workers set 0)
+
+
+def default_priority() -> int:
+    """SIM_PRIORITY, or the value of $SLUNGSIM_SIM_PRIORITY. ValueError: not an integer in 0-99."""
+    raw = os.environ.get(ENV)
+    if raw is None:
+        return SIM_PRIORITY
+    try:
+        return check_priority(int(raw))
+    except ValueError:
+        raise ValueError(f"${ENV}={raw!r}: want an integer in 0-99 (0: normal scheduling)") from None
+
+
+def check_priority(priority: int) -> int:
+    if not 0 <= priority <= 99:
+        raise ValueError(f"sim priority {priority} outside 0-99 (0: normal scheduling, 1-99: SCHED_FIFO)")
+    return priority
+
+
+def ask_realtime(priority: int) -> str:
+    """Put the calling thread under SCHED_FIFO at ``priority`` (0: leave it as it is).
+
+    Returns how the thread is scheduled, in words: "SCHED_FIFO 10", or "normal" with the reason.
+    """
+    if priority == 0:
+        return "normal (sim priority 0)"
+    if not hasattr(os, "sched_setscheduler"):
+        return "normal (no SCHED_FIFO on this platform)"
+    if (os.cpu_count() or 1) < MIN_CPUS:
+        return f"normal (one CPU: a real-time loop needs {MIN_CPUS})"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
+    except PermissionError:
+        return "normal (SCHED_FIFO refused: needs root or CAP_SYS_NICE)"
+    except OSError as e:
+        return f"normal (SCHED_FIFO refused: {e.strerror or e})"
+    return f"SCHED_FIFO {priority}"

@@ -1,0 +1,104 @@
+"""The sim thread's real-time scheduling: granted where the OS allows, reported either way, and
+not handed on to the threads and processes it starts."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+
+import pytest
+
+from server import priority
+from server.testing import wait_until
+
+FIFO_ALLOWED = hasattr(os, "sched_setscheduler") and os.geteuid() == 0 and (os.cpu_count() or 1) >= priority.MIN_CPUS
+
+
+def _policy(tid: int = 0) -> int:
+    return os.sched_getscheduler(tid) & ~getattr(os, "SCHED_RESET_ON_FORK", 0)
+
+
+def _in_thread(fn):
+    out = {}
+
+    def run():
+        try:
+            out["value"] = fn()
+        except BaseException as e:  # noqa: BLE001 - re-raised in the test
+            out["error"] = e
+
+    t = threading.Thread(target=run)
+    t.start()
+    t.join(30)
+    if "error" in out:
+        raise out["error"]
+    return out["value"]
+
+
+def test_priority_bounds_and_environment(monkeypatch):
+    assert priority.check_priority(0) == 0 and priority.check_priority(99) == 99
+    for bad in (-1, 100):
+        with pytest.raises(ValueError, match="outside 0-99"):
+            priority.check_priority(bad)
+    monkeypatch.delenv(priority.ENV, raising=False)
+    assert priority.default_priority() == priority.SIM_PRIORITY
+    monkeypatch.setenv(priority.ENV, "0")
+    assert priority.default_priority() == 0
+    monkeypatch.setenv(priority.ENV, "high")
+    with pytest.raises(ValueError, match=priority.ENV):
+        priority.default_priority()
+
+
+def test_priority_zero_leaves_the_thread_alone():
+    before = _policy()
+    assert _in_thread(lambda: (priority.ask_realtime(0), _policy())) == ("normal (sim priority 0)", before)
+
+
+@pytest.mark.skipif(not FIFO_ALLOWED, reason="SCHED_FIFO needs root (or CAP_SYS_NICE) and two CPUs")
+def test_fifo_for_the_thread_only_not_its_children():
+    def fifo_then_children():
+        said = priority.ask_realtime(3)
+        mine = _policy()
+        child = _in_thread(_policy)  # a thread this one starts
+        proc = subprocess.run(
+            [sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"], capture_output=True, text=True, check=True
+        )
+        return said, mine, child, int(proc.stdout) & ~os.SCHED_RESET_ON_FORK
+
+    said, mine, child, proc = _in_thread(fifo_then_children)
+    assert said == "SCHED_FIFO 3"
+    assert mine == os.SCHED_FIFO
+    assert child == os.SCHED_OTHER and proc == os.SCHED_OTHER
+    assert _policy() == os.SCHED_OTHER  # the test's own thread was never touched
+
+
+@pytest.mark.skipif(FIFO_ALLOWED, reason="runs where SCHED_FIFO is refused")
+def test_fifo_refused_is_said():
+    said = _in_thread(lambda: priority.ask_realtime(3))
+    assert said.startswith("normal (")
+
+
+def test_runner_reports_how_its_sim_thread_is_scheduled():
+    from sim_core.assets import models_dir
+    from sim_core.closed_loop import ClosedLoop
+    from sim_core.params import preset
+
+    from server import checkpoints as ckpt
+    from server.runner import Runner
+
+    model, info = ckpt.load_named(models_dir(), ckpt.default_name(models_dir())[0])
+    r = Runner(ClosedLoop(preset("paper"), model, trajectory="hover"), checkpoint=info, priority=2)
+    r.start()
+    try:
+        wait_until(lambda: not r.latest.status.scheduling.endswith("(not started)"), timeout=10, what="a publish")
+        said = r.latest.status.scheduling
+        tid = r._thread.native_id
+        if FIFO_ALLOWED:
+            assert said == "SCHED_FIFO 2"
+            assert _policy(tid) == os.SCHED_FIFO
+        else:
+            assert said.startswith("normal (")
+    finally:
+        r.stop()
