@@ -145,6 +145,7 @@ class LiveRun:
         self._max_steps = int(MAX_DURATION_S / self.dt)
         self._api_ids = api_ids
         self.api_of: dict[int, int] = {}  # the loop's item id -> API id
+        self._shown: dict[int, Disturbance] = {}  # the loop's item id -> its published copy
         self._names: dict[int, str] = {}  # API id -> event name
         self._taken = {ev.name for _, ev in self.timeline if isinstance(ev, AddDisturbance)}
         self._fresh = 0
@@ -221,8 +222,17 @@ class LiveRun:
             del self.ctx.models[key]
 
     def active(self, loop: ClosedLoop) -> tuple[tuple[int, Disturbance], ...]:
-        """(API id, item) of what flies now."""
-        return tuple((self.api_of[i], d) for i, d in loop.disturbances.items.items())
+        """(API id, item) of what flies now; each item a copy of its fields alone. The flown
+        one keeps state that its steps change (a turbulence field's filters and generator):
+        a reader in another thread or process (the sim process's publisher pickles it) must
+        not see it change under it, nor carry it."""
+        items = loop.disturbances.items
+        for i in [i for i in self._shown if i not in items]:
+            del self._shown[i]
+        for i, d in items.items():
+            if i not in self._shown:
+                self._shown[i] = type(d).model_construct(**{k: getattr(d, k) for k in type(d).model_fields})
+        return tuple((self.api_of[i], self._shown[i]) for i in items)
 
     # ----- the record -----
 

@@ -20,6 +20,7 @@ import pickle
 import signal
 import sys
 import threading
+import traceback
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
@@ -148,7 +149,15 @@ def _sender(runner: Runner, pub: Connection, stop: threading.Event, priority: in
             continue
         behind = cursors[0].sent < cursors[0].ring.count or (cursors[1] is not None and cursors[1].sent < cursors[1].ring.count)
         try:
-            pub.send_bytes(pickle.dumps(("pub", p, main, twin)))
+            data = pickle.dumps(("pub", p, main, twin))
+        except Exception:  # noqa: BLE001 - a sender that dies leaves the service's copy behind for good
+            traceback.print_exc()
+            print("slungsim sim process: a publish did not pickle; the rings go again whole", file=sys.stderr, flush=True)
+            cursors[:] = [None, None]
+            runner.changed.set()
+            continue
+        try:
+            pub.send_bytes(data)
         except (OSError, EOFError):
             return  # the service is gone
         if behind:  # more rows than one message takes: the next one goes at once

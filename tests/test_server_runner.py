@@ -129,3 +129,19 @@ def test_speed_bounds(runner):
         with pytest.raises(ValueError, match="speed"):
             runner.set_speed(bad)
     assert runner.set_speed(2.0) == 2.0
+
+
+def test_published_disturbances_are_copies_without_the_flown_state(runner):
+    """The sim process's publisher pickles what is published while the sim thread steps: a
+    turbulence field that changes its filters under it broke the pickle (dict changed size)."""
+    from sim_core.disturbance import DrydenTurbulence
+
+    api_id = runner.add_disturbance(DrydenTurbulence(mean_wind=(2.0, 0.0, 0.0), altitude_m=5.0, seed=3))
+    step = runner.latest.status.step
+    wait_until(lambda: runner.latest.status.step > step + 5, timeout=10, what="steps with the field")
+    flown = runner.call(lambda: list(runner._loop.disturbances.items.values()))[0]
+    shown = dict(runner.latest.disturbances)[api_id]
+    assert shown is not flown and shown.model_dump() == flown.model_dump()  # the same fields
+    assert flown._state is not None and flown._disc is not None  # the field advanced
+    assert shown._state is None and shown._disc is None and shown._gen is None
+    assert dict(runner.latest.disturbances)[api_id] is shown  # one copy per item, not one per publish
