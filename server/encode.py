@@ -1,8 +1,8 @@
 """Trace bodies (JSON, CSV) encoded in pieces of ``CHUNK_ROWS`` rows.
 
-The sim thread shares the GIL with request handling. One ``json.dumps`` or ``tolist`` of a
-whole ring (60,000 rows) is a single C call that holds the GIL for a few hundred milliseconds,
-so the loop misses every deadline in that time. In pieces, the GIL changes hands between two
+A sim thread in the service's process (``serve --no-sim-process``) shares the GIL with request
+handling. One encode of a whole ring (60,000 rows) is a single C call that holds the GIL for
+tens of milliseconds (hundreds with ``json.dumps``), so the loop misses every deadline in it. In pieces, the GIL changes hands between two
 of them (``sys.getswitchinterval`` apart at most), and the body streams out as it is made.
 The bytes are the same as encoding the whole at once. ``TraceBodies`` keeps the text of
 finished blocks of a live ring, so that repeated full downloads do not encode it again.
@@ -16,15 +16,22 @@ import weakref
 from typing import Iterator
 
 import numpy as np
+import orjson
 
 CHUNK_ROWS = 500  # ~4,000 numbers of the default signals: well under a millisecond per piece
 STREAM_BYTES = 256 * 1024  # cached text goes out in pieces this large: each piece is a thread hop
 
 
-def _jsonable(a: np.ndarray):
-    if np.isfinite(a).all():
-        return a.tolist()
-    return np.where(np.isfinite(a), a, None).tolist()  # JSON has no NaN: null instead
+def _json_items(a: np.ndarray) -> bytes:
+    """The items of the JSON array of ``a``, without the brackets; NaN and inf as null (JSON has
+    no NaN). orjson writes the shortest text that reads back as the same float64, as
+    ``json.dumps`` does, ~20x faster; floats go as float64, so a float32 column reads back as
+    the value it holds."""
+    if a.dtype.kind == "f":
+        a = np.ascontiguousarray(a, dtype=np.float64)
+    else:
+        a = np.ascontiguousarray(a)
+    return orjson.dumps(a, option=orjson.OPT_SERIALIZE_NUMPY)[1:-1]
 
 
 def json_chunks(data: dict[str, np.ndarray], *, rows: int = CHUNK_ROWS) -> Iterator[bytes]:
@@ -34,8 +41,7 @@ def json_chunks(data: dict[str, np.ndarray], *, rows: int = CHUNK_ROWS) -> Itera
     for j, (name, v) in enumerate(data.items()):
         yield (("," if j else "") + json.dumps(name) + ":[").encode()
         for a in range(0, n, rows):
-            text = json.dumps(_jsonable(v[a : a + rows]), separators=(",", ":"))[1:-1]
-            yield (("," if a else "") + text).encode()
+            yield (b"," if a else b"") + _json_items(v[a : a + rows])
         yield b"]"
     yield b"}"
 
@@ -138,7 +144,7 @@ class TraceBodies:
         for j, name in enumerate(["t", *names]):
             yield (("," if j else "") + json.dumps(name) + ":[").encode()
             for i, seg in enumerate(segments):
-                text = self._piece(seg, name, lambda r: json.dumps(_jsonable(r[name]), separators=(",", ":"))[1:-1].encode())
+                text = self._piece(seg, name, lambda r: _json_items(r[name]))
                 yield (b"," if i else b"") + text
             yield b"]"
         yield b"}"
