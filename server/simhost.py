@@ -20,6 +20,7 @@ import pickle
 import signal
 import sys
 import threading
+import time
 import traceback
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -41,6 +42,10 @@ from server.priority import ask_realtime
 from server.runner import COPY_ROWS, CheckpointInfo, Runner
 
 PUBLISH_WAIT_S = 0.1  # the sender's longest sleep without a publish (it notices a stop in this time)
+# At most one message per SEND_GAP_S, with every step's rows since the last: the pickling here
+# and the unpickling in the service cost per message, and the scene draws at 30 fps. A command's
+# answer does not wait for the gap (``_sender``'s now).
+SEND_GAP_S = 0.02
 RPC_THREADS = 4
 MODEL_CACHE = 8
 
@@ -127,13 +132,20 @@ def ring_update(ring: Traces | None, cur: _Cursor | None) -> tuple[tuple | None,
     return (id(ring), ring.capacity, ring.batch, parts, sorted(held)), cur
 
 
-def _sender(runner: Runner, pub: Connection, stop: threading.Event, priority: int) -> None:
+def _sender(runner: Runner, pub: Connection, stop: threading.Event, priority: int, now: threading.Event) -> None:
+    """Ships the run to the service after publishes, SEND_GAP_S apart unless ``now`` is set (a
+    command was answered: its caller waits for the version that shows its effect)."""
     # as the sim thread: preempted while it pickles, it would hold the GIL the sim thread waits for
     ask_realtime(priority)
     cursors: list[_Cursor | None] = [None, None]
+    last = 0.0
     while not stop.is_set():
         # woken by a publish, or after a while for the late certificate values of a paused run
         published = runner.changed.wait(PUBLISH_WAIT_S)
+        gap = last + SEND_GAP_S - time.perf_counter()
+        if published and gap > 0:
+            now.wait(gap)
+        now.clear()
         runner.changed.clear()
         p = runner.latest  # first: the rings read after it are at least as new
 
@@ -160,7 +172,9 @@ def _sender(runner: Runner, pub: Connection, stop: threading.Event, priority: in
             pub.send_bytes(data)
         except (OSError, EOFError):
             return  # the service is gone
+        last = time.perf_counter()
         if behind:  # more rows than one message takes: the next one goes at once
+            now.set()
             runner.changed.set()
 
 
@@ -217,7 +231,9 @@ _COMMANDS = frozenset({
 })
 
 
-def _answer(cmd: Connection, lock: threading.Lock, runner: Runner, models: _Models, req: tuple) -> None:
+def _answer(
+    cmd: Connection, lock: threading.Lock, runner: Runner, models: _Models, req: tuple, now: threading.Event
+) -> None:
     rid, name, args, kwargs = req
     try:
         reply = (rid, True, _dispatch(runner, models, name, args, kwargs))
@@ -228,6 +244,7 @@ def _answer(cmd: Connection, lock: threading.Lock, runner: Runner, models: _Mode
         data = pickle.dumps(reply)
     except Exception:  # noqa: BLE001 - an error that does not pickle goes as its text
         data = pickle.dumps((rid, False, RuntimeError(f"{type(reply[2]).__name__}: {reply[2]}"), reply[3]))
+    now.set()  # the version the caller waits for goes without the sender's gap
     with lock:
         try:
             cmd.send_bytes(data)
@@ -250,8 +267,10 @@ def main(cmd_fd: int, pub_fd: int, setup: HostSetup) -> int:
         pub.send_bytes(pickle.dumps(("error", f"{type(e).__name__}: {e}")))
         return 1
     runner.start()
-    stop = threading.Event()
-    sender = threading.Thread(target=_sender, args=(runner, pub, stop, setup.priority), name="slungsim-publish", daemon=True)
+    stop, now = threading.Event(), threading.Event()
+    sender = threading.Thread(
+        target=_sender, args=(runner, pub, stop, setup.priority, now), name="slungsim-publish", daemon=True
+    )
     sender.start()
     lock, models = threading.Lock(), _Models()
     with ThreadPoolExecutor(RPC_THREADS, thread_name_prefix="slungsim-command") as pool:
@@ -262,7 +281,7 @@ def main(cmd_fd: int, pub_fd: int, setup: HostSetup) -> int:
                 break  # the service is gone
             if req == "stop":
                 break
-            pool.submit(_answer, cmd, lock, runner, models, req)
+            pool.submit(_answer, cmd, lock, runner, models, req, now)
     runner.stop()
     runner.changed.set()
     stop.set()
