@@ -9,7 +9,8 @@ then clears), swap the checkpoint by name, toggle the UDE, or download the whole
 or the UDE off) so that the loop steps two systems. --campaign FILE posts that Monte-Carlo
 campaign as the load starts (--campaign-scenarios N to change its N) and reports its wall time
 and the loop's missed deadlines while it flew. --scenario NAME flies that shipped scenario (its
-timeline of pushes, winds and swaps) while the clients load the service.
+timeline of pushes, winds and swaps) while the clients load the service. --client-procs N
+spreads the clients over N generator processes.
 
     python -m server.loadbench --clients 20 --duration 300 --campaign campaigns/figure8_ude.yaml --campaign-scenarios 256
     python -m server.loadbench --clients 50 --duration 55 --scenario dryden_turbulence
@@ -153,6 +154,29 @@ async def _mixed_client(
             await asyncio.sleep(interval * rng.uniform(0.5, 1.5))
 
 
+def _client_runs(url: str, part: dict, lat: dict, errors: list, recoveries: list) -> list:
+    """The coroutines of one share of the clients. part: end (time.monotonic, one clock for every
+    process of the machine), interval, toggle_every, names, and roles (mixed) or count (polls)."""
+    kw = {"end": part["end"], "interval": part["interval"], "toggle_every": part["toggle_every"], "lat": lat, "errors": errors}
+    if part.get("roles") is not None:
+        return [_mixed_client(url, r, names=part["names"], recoveries=recoveries, **kw) for r in part["roles"]]
+    return [_client(url, **kw) for _ in range(part["count"])]
+
+
+def _run_part(url: str, part: dict) -> dict:
+    """A share of the clients in a generator process of its own (--client-procs); its latencies
+    [s], errors and recoveries as JSON for the first process to merge."""
+    lat: dict[str, list] = {}
+    errors: list[str] = []
+    recoveries: list[float] = []
+
+    async def run():
+        await asyncio.gather(*_client_runs(url, part, lat, errors, recoveries))
+
+    asyncio.run(run())
+    return {"lat": lat, "errors": errors, "recoveries": recoveries}
+
+
 def _rss_mb(pid: int) -> float | None:
     """Resident memory of the process and its children (the sim process, the monitor's
     evaluator, campaign workers) [MB]."""
@@ -225,6 +249,7 @@ async def _bench(
     trace_seconds: float | None = None,
     campaign: dict | None = None,
     scenario: str | None = None,
+    client_procs: int = 1,
 ) -> dict:
     lat: dict[str, list] = {"state": [], "traces": [], "toggle": []}
     errors: list[str] = []
@@ -244,24 +269,34 @@ async def _bench(
         await asyncio.sleep(2.0)  # past the start-up transient
         s0, w0 = (await c.get("/state")).json(), time.perf_counter()
         end = time.monotonic() + duration
-        if mix == "mixed":
-            roles = [MIX_ROLES[i % len(MIX_ROLES)] for i in range(clients)]
-            runs = [
-                _mixed_client(
-                    url, r, end=end, interval=interval, toggle_every=toggle_every, names=names, lat=lat, errors=errors, recoveries=recoveries
-                )
-                for r in roles
-            ]
-        else:
-            runs = [
-                _client(url, end=end, interval=interval, toggle_every=toggle_every, lat=lat, errors=errors)
-                for _ in range(clients)
-            ]
+        roles = [MIX_ROLES[i % len(MIX_ROLES)] for i in range(clients)] if mix == "mixed" else None
+        parts = [
+            {
+                "end": end, "interval": interval, "toggle_every": toggle_every, "names": names,
+                "roles": None if roles is None else roles[k::client_procs], "count": len(range(k, clients, client_procs)),
+            }
+            for k in range(client_procs)
+        ]
+        others = [  # at this process's niceness, which they inherit
+            subprocess.Popen(
+                [sys.executable, "-m", "server.loadbench", "--part", json.dumps({"url": url, **part})],
+                stdout=subprocess.PIPE, text=True,
+            )
+            for part in parts[1:]
+        ]
+        runs = _client_runs(url, parts[0], lat, errors, recoveries)
         if pid is not None:
             runs.append(_sample_rss(pid, rss, end))
         if campaign is not None:
             runs.append(_follow_campaign(c, campaign, end))
         done = await asyncio.gather(*runs)
+        for proc in others:
+            out, _ = await asyncio.to_thread(proc.communicate)
+            got = json.loads(out)
+            for k, v in got["lat"].items():
+                lat.setdefault(k, []).extend(v)
+            errors += got["errors"]
+            recoveries += got["recoveries"]
         s1, w1 = (await c.get("/state")).json(), time.perf_counter()
         twin_state = s1.get("twin")
     steps = s1["steps"] - s0["steps"]
@@ -291,6 +326,7 @@ async def _bench(
         "resets_after_leaving_domain": len(recoveries),
         "memory": memory,
         "clients": clients,
+        "client_procs": client_procs,
         "duration_s": round(w1 - w0, 2),
         "requests": int(len(every)),
         "requests_per_s": round(len(every) / (w1 - w0), 1),
@@ -380,12 +416,26 @@ def main(argv: list[str] | None = None) -> int:
         "--probe", metavar="URL", default=None,
         help="only the probe client (one /state at a time) against URL for --duration s; its JSON on stdout (the bench starts one itself)",
     )
+    ap.add_argument(
+        "--client-procs", type=int, default=1, metavar="N",
+        help=(
+            "spread the clients over N generator processes (default 1): one asyncio process of many"
+            " clients adds its own event-loop lag to every latency it measures"
+        ),
+    )
+    ap.add_argument("--part", default=None, help=argparse.SUPPRESS)  # one generator process's share (JSON)
     args = ap.parse_args(argv)
     if args.probe is not None:
         print(json.dumps(_probe(args.probe, args.duration)))
         return 0
+    if args.part is not None:
+        part = json.loads(args.part)
+        print(json.dumps(_run_part(part.pop("url"), part)))
+        return 0
     if not (1 <= args.clients <= 1000 and 0 < args.duration <= 3600 and args.interval > 0 and args.toggle_every > 0):
         ap.error("clients 1..1000, duration (0, 3600], interval and toggle-every > 0")
+    if not 1 <= args.client_procs <= min(16, args.clients):
+        ap.error(f"--client-procs 1..{min(16, args.clients)} (at most one per client, 16 in all)")
     campaign = None
     if args.campaign is not None:
         try:
@@ -426,6 +476,7 @@ def main(argv: list[str] | None = None) -> int:
                 trace_seconds=args.trace_seconds,
                 campaign=campaign,
                 scenario=args.scenario,
+                client_procs=args.client_procs,
             )
         )
         try:
@@ -441,7 +492,7 @@ def main(argv: list[str] | None = None) -> int:
     if res["sim_state"] != "running":
         print(f"warning: the run ended {res['sim_state']}: its real-time factor covers a stopped sim")
     print(
-        f"{res['clients']} clients for {res['duration_s']} s: {res['requests']} requests"
+        f"{res['clients']} clients in {res['client_procs']} process(es) for {res['duration_s']} s: {res['requests']} requests"
         f" ({res['requests_per_s']}/s), {res['errors']} errors"
     )
     print(

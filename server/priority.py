@@ -17,6 +17,11 @@ import os
 
 SIM_PRIORITY = 10  # SCHED_FIFO priority (1-99) of the sim and publish threads; 0: normal scheduling
 MIN_CPUS = 2  # on one core a loop that cannot keep up would leave the service 5 % of it
+# A sim thread whose steps take more than this share of the period (the eager step, a high speed)
+# would hold most of a core at real-time priority; it drops to normal scheduling until they take
+# less than half of it again (``server.runner.Runner`` checks every DUTY_CHECK_STEPS steps).
+FIFO_MAX_DUTY = 0.5
+DUTY_CHECK_STEPS = 100
 ENV = "SLUNGSIM_SIM_PRIORITY"  # overrides SIM_PRIORITY as the serve default (the test suite's workers set 0)
 
 
@@ -55,3 +60,12 @@ def ask_realtime(priority: int) -> str:
     except OSError as e:
         return f"normal (SCHED_FIFO refused: {e.strerror or e})"
     return f"SCHED_FIFO {priority}"
+
+
+def drop_realtime(reason: str) -> str:
+    """The calling thread back to normal scheduling; returns "normal (reason)"."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError) as e:
+        return f"normal? (could not leave SCHED_FIFO: {e})"
+    return f"normal ({reason})"

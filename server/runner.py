@@ -29,7 +29,7 @@ from sim_core.twin import Lockstep, fork, prepare
 
 from server.liverun import LiveRun, RunPlan, RunRecord, plant_overrides
 from server.monitor import LiveMonitor, MonitorStatus, Watched
-from server.priority import ask_realtime, check_priority
+from server.priority import DUTY_CHECK_STEPS, FIFO_MAX_DUTY, ask_realtime, check_priority, drop_realtime
 
 T = TypeVar("T")
 
@@ -185,6 +185,7 @@ class Runner:
         self._loop = loop
         self._priority = check_priority(priority)
         self._scheduling = "normal (not started)"
+        self._fifo_granted = False
         self._monitor = monitor
         self._watched_sha = checkpoint.sha256  # the controller the monitor evaluates
         self._trace_capacity = trace_capacity
@@ -555,6 +556,7 @@ class Runner:
     def _run(self) -> None:
         torch.set_num_threads(1)  # one core for the sim; intra-op threads only add overhead here
         self._scheduling = ask_realtime(self._priority)
+        self._fifo_granted = self._scheduling.startswith("SCHED_FIFO")  # a refusal is not asked again
         self._clock.rebase(time.perf_counter())
         while not self._stop.is_set():
             if self._paused:
@@ -619,7 +621,18 @@ class Runner:
             live.finished, self._paused = True, True
             self._scenario = self._scenario_status(live)
         live.check_length(i)
+        self._keep_duty()
         self.latest = self._publish()
+
+    def _keep_duty(self) -> None:
+        """SCHED_FIFO only while the steps leave most of the period free (``server.priority``)."""
+        if self._priority == 0 or self._steps % DUTY_CHECK_STEPS or not self._fifo_granted:
+            return
+        duty = self._step_ms / (self._clock.period * 1e3)
+        if self._scheduling.startswith("SCHED_FIFO") and duty > FIFO_MAX_DUTY:
+            self._scheduling = drop_realtime(f"steps take {duty:.0%} of the period, over {FIFO_MAX_DUTY:.0%}")
+        elif not self._scheduling.startswith("SCHED_FIFO") and duty < FIFO_MAX_DUTY / 2:
+            self._scheduling = ask_realtime(self._priority)
 
     def _wait_command(self, timeout: float) -> None:
         """Sleep up to timeout, waking at once to run a command."""

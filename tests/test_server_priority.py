@@ -102,3 +102,27 @@ def test_runner_reports_how_its_sim_thread_is_scheduled():
             assert said.startswith("normal (")
     finally:
         r.stop()
+
+
+@pytest.mark.skipif(not FIFO_ALLOWED, reason="SCHED_FIFO needs root (or CAP_SYS_NICE) and two CPUs")
+def test_a_loop_that_takes_most_of_its_period_leaves_fifo():
+    """An eager step at 10x speed (a 1 ms period) runs flat out: at real-time priority it would
+    hold a core; it drops to normal scheduling within DUTY_CHECK_STEPS steps."""
+    from sim_core.assets import models_dir
+    from sim_core.closed_loop import ClosedLoop
+    from sim_core.params import preset
+
+    from server import checkpoints as ckpt
+    from server.runner import Runner
+
+    model, info = ckpt.load_named(models_dir(), ckpt.default_name(models_dir())[0])
+    r = Runner(ClosedLoop(preset("paper"), model, trajectory="hover"), checkpoint=info, priority=2, speed=10.0)
+    r.start()
+    try:
+        wait_until(
+            lambda: r.latest.status.scheduling.startswith("normal (steps take"), timeout=60, what="the loop leaving SCHED_FIFO"
+        )
+        assert r.latest.status.steps >= priority.DUTY_CHECK_STEPS
+        assert _policy(r._thread.native_id) == os.SCHED_OTHER
+    finally:
+        r.stop()
