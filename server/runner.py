@@ -29,7 +29,7 @@ from sim_core.twin import Lockstep, fork, prepare
 
 from server.liverun import LiveRun, RunPlan, RunRecord, plant_overrides
 from server.monitor import LiveMonitor, MonitorStatus, Watched
-from server.priority import DUTY_CHECK_STEPS, FIFO_MAX_DUTY, ask_realtime, check_priority, drop_realtime
+from server.priority import DUTY_CHECK_STEPS, FIFO_MAX_DUTY, FIFO_RETURN_DUTY, ask_realtime, check_priority, drop_realtime
 
 T = TypeVar("T")
 
@@ -631,7 +631,7 @@ class Runner:
         duty = self._step_ms / (self._clock.period * 1e3)
         if self._scheduling.startswith("SCHED_FIFO") and duty > FIFO_MAX_DUTY:
             self._scheduling = drop_realtime(f"steps take {duty:.0%} of the period, over {FIFO_MAX_DUTY:.0%}")
-        elif not self._scheduling.startswith("SCHED_FIFO") and duty < FIFO_MAX_DUTY / 2:
+        elif not self._scheduling.startswith("SCHED_FIFO") and duty < FIFO_RETURN_DUTY:
             self._scheduling = ask_realtime(self._priority)
 
     def _wait_command(self, timeout: float) -> None:
