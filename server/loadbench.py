@@ -419,8 +419,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--client-procs", type=int, default=1, metavar="N",
         help=(
-            "spread the clients over N generator processes (default 1): one asyncio process of many"
-            " clients adds its own event-loop lag to every latency it measures"
+            "spread the clients over N generator processes (default 1), each at --nice; the clients'"
+            " latencies include their process's own wait for the CPU"
         ),
     )
     ap.add_argument("--part", default=None, help=argparse.SUPPRESS)  # one generator process's share (JSON)

@@ -185,7 +185,7 @@ class Runner:
         self._loop = loop
         self._priority = check_priority(priority)
         self._scheduling = "normal (not started)"
-        self._fifo_granted = False
+        self._fifo = self._fifo_granted = False
         self._monitor = monitor
         self._watched_sha = checkpoint.sha256  # the controller the monitor evaluates
         self._trace_capacity = trace_capacity
@@ -556,7 +556,7 @@ class Runner:
     def _run(self) -> None:
         torch.set_num_threads(1)  # one core for the sim; intra-op threads only add overhead here
         self._scheduling = ask_realtime(self._priority)
-        self._fifo_granted = self._scheduling.startswith("SCHED_FIFO")  # a refusal is not asked again
+        self._fifo = self._fifo_granted = self._scheduling.startswith("SCHED_FIFO")  # a refusal is not asked again
         self._clock.rebase(time.perf_counter())
         while not self._stop.is_set():
             if self._paused:
@@ -629,10 +629,12 @@ class Runner:
         if self._priority == 0 or self._steps % DUTY_CHECK_STEPS or not self._fifo_granted:
             return
         duty = self._step_ms / (self._clock.period * 1e3)
-        if self._scheduling.startswith("SCHED_FIFO") and duty > FIFO_MAX_DUTY:
+        if self._fifo and duty > FIFO_MAX_DUTY:
             self._scheduling = drop_realtime(f"steps take {duty:.0%} of the period, over {FIFO_MAX_DUTY:.0%}")
-        elif not self._scheduling.startswith("SCHED_FIFO") and duty < FIFO_RETURN_DUTY:
+            self._fifo = False
+        elif not self._fifo and duty < FIFO_RETURN_DUTY:
             self._scheduling = ask_realtime(self._priority)
+            self._fifo = self._scheduling.startswith("SCHED_FIFO")
 
     def _wait_command(self, timeout: float) -> None:
         """Sleep up to timeout, waking at once to run a command."""

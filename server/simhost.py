@@ -43,7 +43,7 @@ from server.runner import COPY_ROWS, CheckpointInfo, Runner
 
 PUBLISH_WAIT_S = 0.1  # the sender's longest sleep without a publish (it notices a stop in this time)
 # At most one message per SEND_GAP_S, with every step's rows since the last: the pickling here
-# and the unpickling in the service cost per message, and the scene draws at 30 fps. A command's
+# and the unpickling in the service cost per message, and the scene draws at 40 Hz. A command's
 # answer does not wait for the gap (``_sender``'s now).
 SEND_GAP_S = 0.02
 RPC_THREADS = 4
