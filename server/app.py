@@ -211,6 +211,7 @@ def serve(*, compile: bool = True, **options) -> int:
     except (OSError, ValueError, LookupError, RuntimeError) as e:  # CheckpointError is a ValueError
         print(f"slungsim serve: {e}", file=sys.stderr)
         return 2
+    priority.freeze_startup_objects()
     deadline = time.monotonic() + 2.0  # the sim thread says how it is scheduled at its first publish
     while svc.runner.latest.status.scheduling.endswith("(not started)") and time.monotonic() < deadline:
         time.sleep(0.02)

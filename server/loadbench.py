@@ -37,9 +37,11 @@ import threading
 import time
 from pathlib import Path
 
+import aiohttp
 import httpx
 import numpy as np
 
+from server.priority import freeze_startup_objects
 from server.testing import spawn_serve
 
 PROBE_START_S = 2.0  # the bench's start-up transient
@@ -51,28 +53,46 @@ POLL_KINDS = ("state", "traces")
 MIX_ROLES = ("push",) * 2 + ("swap", "toggle") + ("download",) * 2 + ("poll",) * 14
 
 
-def _timer(c: httpx.AsyncClient, lat: dict, errors: list):
+class _Reply:
+    """A timed response, its body read."""
+
+    def __init__(self, status: int, body: bytes):
+        self.status, self.body = status, body
+
+    def json(self):
+        return json.loads(self.body)
+
+
+def _session(url: str) -> aiohttp.ClientSession:
+    """The timed clients' HTTP session. aiohttp, not httpx: httpx's ~1.6 ms of Python per request,
+    on the service's own 2 cores, was most of the latency that the clients measured (50 pollers
+    while dryden_turbulence flies: p50 18-32 ms, p99 76-220 ms with httpx; 2.4 ms and 28 ms with
+    aiohttp; docs/benchmarks.md)."""
+    return aiohttp.ClientSession(base_url=url, timeout=aiohttp.ClientTimeout(total=10.0))
+
+
+def _timer(c: aiohttp.ClientSession, lat: dict, errors: list):
     """``timed(kind, method, path, **kw)``: the response (body read) if 200, else None; its
     latency goes to lat[kind], a failure to errors."""
 
-    async def timed(kind: str, method: str, path: str, **kw) -> httpx.Response | None:
+    async def timed(kind: str, method: str, path: str, **kw) -> _Reply | None:
         t0 = time.perf_counter()
         try:
-            r = await c.request(method, path, **kw)
-            await r.aread()
-        except httpx.HTTPError as e:
+            async with c.request(method, path, **kw) as r:
+                reply = _Reply(r.status, await r.read())
+        except (aiohttp.ClientError, asyncio.TimeoutError) as e:
             errors.append(f"{kind}: {type(e).__name__}")
             return None
         lat.setdefault(kind, []).append(time.perf_counter() - t0)
-        if r.status_code != 200:
-            errors.append(f"{kind}: HTTP {r.status_code}")
+        if reply.status != 200:
+            errors.append(f"{kind}: HTTP {reply.status}")
             return None
-        return r
+        return reply
 
     return timed
 
 
-async def _poll_traces(timed, state: httpx.Response | None, since: float | None) -> float | None:
+async def _poll_traces(timed, state: _Reply | None, since: float | None) -> float | None:
     """The new rows of /traces since the last poll (the last second at first); returns the new since."""
     if since is None and state is not None:
         since = state.json()["t"] - 1.0
@@ -84,7 +104,7 @@ async def _poll_traces(timed, state: httpx.Response | None, since: float | None)
 
 
 async def _client(url: str, *, end: float, interval: float, toggle_every: float, lat: dict[str, list], errors: list):
-    async with httpx.AsyncClient(base_url=url, timeout=10.0) as c:
+    async with _session(url) as c:
         timed = _timer(c, lat, errors)
         since = None
         next_toggle = time.monotonic() + random.uniform(0, toggle_every)
@@ -113,7 +133,7 @@ async def _mixed_client(
 ):
     """One client of the mixed run; polls like ``_client`` between its role's actions."""
     rng = random.Random()
-    async with httpx.AsyncClient(base_url=url, timeout=10.0) as c:
+    async with _session(url) as c:
         timed = _timer(c, lat, errors)
         every = {"push": 5.0, "swap": 15.0, "toggle": toggle_every, "download": 10.0}.get(role, 0.0)
         next_act = time.monotonic() + rng.uniform(0, every or 1.0)
@@ -362,18 +382,18 @@ def _probe(url: str, duration: float) -> dict:
     """One client that reads /state every PROBE_EVERY_S, one request at a time: the service's
     latency without the generator's own queueing (it runs at the service's niceness)."""
     time.sleep(PROBE_START_S)
-    lat = []
-    with httpx.Client(base_url=url, timeout=30.0) as c:
-        end = time.monotonic() + duration
-        while time.monotonic() < end:
-            t0 = time.perf_counter()
-            try:
-                c.get("/state").raise_for_status()
-            except httpx.HTTPError:
-                continue
-            lat.append((time.perf_counter() - t0) * 1e3)
-            time.sleep(PROBE_EVERY_S)
-    a = np.asarray(lat)
+    lat: dict[str, list] = {}
+
+    async def run():
+        async with _session(url) as c:
+            timed = _timer(c, lat, [])
+            end = time.monotonic() + duration
+            while time.monotonic() < end:
+                await timed("state", "GET", "/state")
+                await asyncio.sleep(PROBE_EVERY_S)
+
+    asyncio.run(run())
+    a = np.asarray(lat.get("state", [])) * 1e3
     return {"n": len(a), "p50": round(float(np.percentile(a, 50)), 2) if len(a) else None,
             "p99": round(float(np.percentile(a, 99)), 2) if len(a) else None}
 
@@ -425,6 +445,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--part", default=None, help=argparse.SUPPRESS)  # one generator process's share (JSON)
     args = ap.parse_args(argv)
+    # a full collection over the imports' objects would stall the clients' own loop for 100+ ms
+    freeze_startup_objects()
     if args.probe is not None:
         print(json.dumps(_probe(args.probe, args.duration)))
         return 0

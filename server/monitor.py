@@ -38,6 +38,7 @@ from sim_core.ccm.model import CCMModel
 from sim_core.ccm.monitor import certificate
 from sim_core.params import PhysicalParams, SimParams
 from sim_core.traces import Traces
+from server.priority import freeze_startup_objects
 
 RATE_HZ = 10.0
 RATE_WINDOW_S = 2.0
@@ -87,6 +88,7 @@ def _evaluate(conn, physical: dict, f_b: float, a: float) -> None:
     """The evaluator process: ("model", bytes) and ("eval", x, x_ref, u_ref) in, one reply per
     evaluation out, until the service closes its end of the socket."""
     torch.set_num_threads(1)
+    freeze_startup_objects()
     p, model, why = PhysicalParams(**physical), None, "no checkpoint loaded"
     while True:
         try:

@@ -13,6 +13,7 @@ default) leaves the rest of a core to others even if a step runs away.
 
 from __future__ import annotations
 
+import gc
 import os
 
 SIM_PRIORITY = 10  # SCHED_FIFO priority (1-99) of the sim and publish threads; 0: normal scheduling
@@ -71,3 +72,17 @@ def drop_realtime(reason: str) -> str:
     except (AttributeError, OSError) as e:
         return f"normal? (could not leave SCHED_FIFO: {e})"
     return f"normal ({reason})"
+
+
+def freeze_startup_objects() -> int:
+    """Take the objects alive now out of the cyclic garbage collector's full collections; returns
+    how many. A process that has imported torch, pydantic, FastAPI and viser tracks ~414,000
+    objects, and a full collection walks all of them with the GIL held: 300-330 ms on the 2-core
+    EPYC of docs/benchmarks.md, a stall of the HTTP thread or the sim thread (30 missed steps).
+    Under steady load they are rare (none in 55 s of the 50-client bench), but each one would
+    cost that; frozen, one takes 0.01 ms. A long-lived process calls this once its start-up
+    (imports, the loop's build) is done. Reference counting still frees what they drop; only
+    cycles among them are kept."""
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()

@@ -38,7 +38,7 @@ from sim_core.traces import Traces
 
 from server import checkpoints as ckpt
 from server.monitor import EVALUATOR_NICE, LiveMonitor, Watched
-from server.priority import ask_realtime
+from server.priority import ask_realtime, freeze_startup_objects
 from server.runner import COPY_ROWS, CheckpointInfo, Runner
 
 PUBLISH_WAIT_S = 0.1  # the sender's longest sleep without a publish (it notices a stop in this time)
@@ -266,6 +266,7 @@ def main(cmd_fd: int, pub_fd: int, setup: HostSetup) -> int:
     except Exception as e:  # noqa: BLE001 - the service reports it and does not start
         pub.send_bytes(pickle.dumps(("error", f"{type(e).__name__}: {e}")))
         return 1
+    freeze_startup_objects()
     runner.start()
     stop, now = threading.Event(), threading.Event()
     sender = threading.Thread(

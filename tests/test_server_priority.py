@@ -126,3 +126,25 @@ def test_a_loop_that_takes_most_of_its_period_leaves_fifo():
         assert _policy(r._thread.native_id) == os.SCHED_OTHER
     finally:
         r.stop()
+
+
+def test_frozen_start_up_objects_leave_later_garbage_collectable():
+    """After the freeze the start-up objects are out of the collector's reach, and a cycle made
+    later is still collected (in a process of its own: the freeze is process-wide)."""
+    code = """
+import gc, sys
+from server.priority import freeze_startup_objects
+import fastapi, pydantic  # the start-up: modules, classes, their cycles
+n = freeze_startup_objects()
+assert n > 10_000 and gc.get_freeze_count() == n, n
+class Node: pass
+a, b = Node(), Node()
+a.other, b.other = b, a
+del a, b
+found = gc.collect()
+assert found >= 2, found
+assert gc.get_freeze_count() == n
+print("ok", n, found)
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.startswith("ok"), r.stdout + r.stderr
