@@ -3,7 +3,8 @@
 A sim thread in the service's process (``serve --no-sim-process``) shares the GIL with request
 handling. One encode of a whole ring (60,000 rows) is a single C call that holds the GIL for
 tens of milliseconds (hundreds with ``json.dumps``), so the loop misses every deadline in it.
-In pieces, the GIL changes hands between two of them (``sys.getswitchinterval`` apart at most), and the body streams out as it is made.
+In pieces, the GIL changes hands between two of them (``sys.getswitchinterval`` apart at most),
+and the body streams out as it is made.
 The bytes are the same as encoding the whole at once. ``TraceBodies`` keeps the text of
 finished blocks of a live ring, so that repeated full downloads do not encode it again.
 """

@@ -66,8 +66,8 @@ class _Reply:
 def _session(url: str) -> aiohttp.ClientSession:
     """The HTTP client of the timed requests. aiohttp, not httpx: httpx's ~1.6 ms of Python per
     request, on the service's own 2 cores, was most of the latency that the clients measured (50
-    pollers while dryden_turbulence flies: p50 18-32 ms, p99 76-220 ms with httpx; 2.4 ms and
-    28 ms with aiohttp; docs/benchmarks.md)."""
+    pollers while dryden_turbulence flies, from 5 s on: p50 18-31 ms, p99 77-125 ms with httpx;
+    2.7 ms and 17 ms with aiohttp; docs/benchmarks.md)."""
     return aiohttp.ClientSession(base_url=url, timeout=aiohttp.ClientTimeout(total=10.0))
 
 
