@@ -121,6 +121,31 @@ def reference_step(p: PhysicalParams, dt: float, staging: FeedforwardStaging = "
     return step
 
 
+def rollouts(
+    names: tuple[str, ...], p: PhysicalParams, dt: float, n_steps: int, *, staging: FeedforwardStaging = "stage-times"
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """x* (R, n_steps, 18) and k* (R, n_steps, 9) of R rk4 references integrated as one batch:
+    each row is what ``ReferenceStream(name, p, dt, staging=staging).rollout(n_steps)`` gives,
+    at a fraction of the time (the cost of a step is mostly per call, not per row).
+    """
+    for name in names:
+        if name not in TRAJECTORIES:
+            raise ValueError(f"unknown trajectory {name!r}; choose one of {', '.join(TRAJECTORIES)}")
+    if staging not in STAGINGS:
+        raise ValueError(f"unknown feed-forward staging {staging!r}; choose one of {', '.join(STAGINGS)}")
+    t = (torch.arange(n_steps, dtype=torch.float64).unsqueeze(-1) + torch.tensor([0.0, 0.5, 1.0])) * dt
+    ff = torch.stack([feedforward(name, t.flatten(), p).view(n_steps, 3, 9) for name in names])  # (R, n, 3, 9)
+    x = torch.stack([initial_reference(name, p) for name in names])
+    zero_d = torch.zeros(len(names), 12, dtype=torch.float64)
+    hold = staging == "zoh"
+    xs = [x]
+    for i in range(n_steps - 1):
+        k = ff[:, i]
+        x = rk4(x, dt, lambda y, c: dynamics.xdot(y, k[:, 0 if hold else int(2 * c)], zero_d, p))
+        xs.append(x)
+    return torch.stack(xs, 1), ff[:, :, 0]
+
+
 class ReferenceStream:
     """x*_i and k*_i on the dt grid, produced as the loop asks for them.
 

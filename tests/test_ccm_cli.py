@@ -75,7 +75,8 @@ def test_a_failed_compile_trains_eagerly(tmp_path, capsys, monkeypatch):
 
 
 def test_resume_continues_to_the_same_result(tmp_path, monkeypatch):
-    cfg = train_mod.TrainConfig(**{**TINY, "epochs": 2, "certify_samples": 0})
+    # hard steps on: the pool of hard samples must be saved and restored as well
+    cfg = train_mod.TrainConfig(**{**TINY, "epochs": 2, "certify_samples": 0, "hard_steps": 2, "hard_batch": 16})
     straight = tmp_path / "straight.pt"
     train_mod.train(cfg, straight, progress=False)
 
@@ -134,8 +135,8 @@ def test_nan_loss_stops_with_the_epoch_and_writes_no_model(tmp_path, capsys, mon
     real = train_mod.batch_loss
 
     def nan_loss(*a, **kw):
-        loss, parts = real(*a, **kw)
-        return loss * float("nan"), parts
+        loss, parts, active = real(*a, **kw)
+        return loss * float("nan"), parts, active
 
     monkeypatch.setattr(train_mod, "batch_loss", nan_loss)
     cfg = _write(tmp_path / "tiny.json", TINY)
@@ -193,15 +194,15 @@ def test_envelope_fraction_draws_that_share_around_the_references():
     """The training set's last envelope_fraction of samples lies on the references (x* a row of
     a reference's rollout, x within the envelope's error box of it); the rest is the authors'
     distribution, with the fast model terms equal to the autodiff ones to rounding."""
-    from sim_core.ccm.data import ENVELOPE_ERROR_HALF, _reference
+    from sim_core.ccm.data import ENVELOPE_ERROR_HALF
     from sim_core.ccm.jacobians import dynamics_terms
     from sim_core.params import PhysicalParams
-    from sim_core.reference import TRAJECTORIES
+    from sim_core.reference import TRAJECTORIES, ReferenceStream
 
     p = PhysicalParams()
     cfg = train_mod.TrainConfig(n_train=64, envelope_fraction=0.25, certify_horizon_s=5.0)
     s = train_mod._build(64, "train", cfg, p, torch.float64, progress=False)
-    refs = torch.cat([_reference(n, p, 500)[0] for n in TRAJECTORIES])
+    refs = torch.cat([ReferenceStream(n, p, 0.01).rollout(500)[0] for n in TRAJECTORIES])
     on_ref = (s.x_ref[:, None, :] == refs[None]).all(-1).any(-1)
     assert on_ref[48:].all() and not on_ref[:48].any()
     assert ((s.x[48:] - s.x_ref[48:]).abs() <= ENVELOPE_ERROR_HALF).all()

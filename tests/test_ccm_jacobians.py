@@ -9,9 +9,12 @@ from sim_core.ccm.data import Samples, generator, sample_envelope, sample_traini
 from sim_core.ccm.jacobians import controller_jacobian, dynamics_terms, loop_jacobian
 from sim_core.ccm.losses import (
     all_below,
+    generalised_below,
+    screen,
     batch_loss,
     conditions,
     eig_hinge,
+    normalised,
     rates,
     reference_conditions,
     training_loss,
@@ -110,9 +113,9 @@ def test_active_set_loss_equals_full_batch():
     kw = dict(lam=0.0, w_ub=10.0, margin=-float(torch.maximum(mu[:, -1], nu[:, -1]).median()))
     results = []
     for fn in (
-        lambda: batch_loss(m, s, **kw),
+        lambda: batch_loss(m, s, **kw)[:2],
         lambda: training_loss(conditions(m, s), **kw),
-        lambda: batch_loss(m, s, **kw, compile=True),
+        lambda: batch_loss(m, s, **kw, compile=True)[:2],
     ):
         m.zero_grad()
         loss, parts = fn()
@@ -135,7 +138,35 @@ def test_all_below_agrees_with_the_eigenvalues():
         assert torch.equal(all_below(X, level), top < level)
 
 
-@pytest.mark.parametrize("prescreen", [False, True])
+def test_generalised_below_agrees_with_the_normalised_eigenvalues():
+    g = torch.Generator().manual_seed(9)
+    A = torch.randn(512, 18, 18, generator=g, dtype=torch.float64)
+    L = torch.randn(512, 18, 18, generator=g, dtype=torch.float64)
+    X, W = A + A.mT, L @ L.mT + 0.1 * torch.eye(18, dtype=torch.float64)
+    top = torch.linalg.eigvalsh(normalised(X, W))[:, -1]
+    for level in (float(top.quantile(q)) for q in (0.1, 0.5, 0.9)):
+        assert torch.equal(generalised_below(X, W, level), top < level)
+
+
+def test_screen_verdicts_agree_with_the_rates():
+    """With a positive margin the screen tests the conditions on the active samples only; its
+    verdicts must still be those of the eigenvalues on every sample."""
+    x, x_ref, u_ref = sample_training(256, generator("validate", 6), P)
+    s = Samples.build(x, x_ref, u_ref, P)
+    m = _model("c3m-structured", seed=4, scale=0.3)
+    with torch.no_grad():
+        c = conditions(m, s)
+        mu, nu = rates(c)
+    lam = -0.5 * float(mu[:, -1].quantile(0.5))  # between two samples; about half satisfy it
+    margin = 0.1 * abs(lam)
+    sc = screen(c, lam=lam, w_ub=1e3, margin=margin)
+    assert 0 < sc.active.sum() < len(s) and 0 < sc.p1.sum() < len(s)
+    assert torch.equal(sc.p1, mu[:, -1] < -2 * lam)
+    assert torch.equal(sc.p2, nu[:, -1] < -2 * lam)
+    assert torch.equal(sc.active, (mu[:, -1] >= -(2 * lam + margin)) | (nu[:, -1] >= -(2 * lam + margin)) | (torch.linalg.eigvalsh(c.W)[:, -1] >= 1e3))
+
+
+@pytest.mark.parametrize("prescreen", [None, "gershgorin", "cholesky"])
 def test_eig_hinge_value_and_gradient(prescreen):
     g = torch.Generator().manual_seed(0)
     A = torch.randn(40, 7, 7, dtype=torch.float64, generator=g)

@@ -11,7 +11,7 @@ from sim_core import dynamics
 from sim_core.ccm.checkpoint import load_checkpoint
 from sim_core.closed_loop import ClosedLoop
 from sim_core.params import PhysicalParams, preset
-from sim_core.reference import ReferenceStream, flat_reference, payload_path, reference_step
+from sim_core.reference import TRAJECTORIES, ReferenceStream, flat_reference, payload_path, reference_step, rollouts
 
 from conftest import AUTHORS
 
@@ -90,3 +90,16 @@ def test_loop_integrates_its_presets_reference(preset_name, staging, compile):
     tr = cl.run(300).to_npz_dict()
     expected, _ = ReferenceStream("circle", p.physical, p.dt, staging=staging).rollout(300)
     np.testing.assert_allclose(tr["x_ref"], expected.numpy(), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("staging", ["stage-times", "zoh"])
+def test_batched_rollouts_are_the_streams_rollouts(staging):
+    p = PhysicalParams()
+    xs, ks = rollouts(TRAJECTORIES, p, 0.01, 300, staging=staging)
+    assert xs.shape == (3, 300, 18) and ks.shape == (3, 300, 9)
+    for name, x, k in zip(TRAJECTORIES, xs, ks):
+        x_s, k_s = ReferenceStream(name, p, 0.01, staging=staging).rollout(300)
+        torch.testing.assert_close(x, x_s, rtol=0, atol=1e-13)
+        torch.testing.assert_close(k, k_s, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="trajectory"):
+        rollouts(("spiral",), p, 0.01, 10)

@@ -19,7 +19,7 @@ import torch
 
 from sim_core.ccm.jacobians import DynamicsTerms, dynamics_terms, dynamics_terms_fast
 from sim_core.params import PhysicalParams
-from sim_core.reference import TRAJECTORIES, ReferenceStream, feedforward
+from sim_core.reference import TRAJECTORIES, feedforward, rollouts
 from sim_core.state import CABLE_PROJ, CABLE_VEL, N_STATE, PAYLOAD_POS, PAYLOAD_VEL
 
 STREAMS = ("train", "validate", "certify")
@@ -75,9 +75,29 @@ def sample_training(
     return x, x_ref, u_ref
 
 
+def jitter(
+    x: torch.Tensor, x_ref: torch.Tensor, u_ref: torch.Tensor, scale: float, gen: torch.Generator, p: PhysicalParams
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """New samples near given ones: x (B, 18), k* (B, 9) moved by U(-scale, scale) times the
+    training error and k* half-widths, kept inside the training distribution's support (x* held).
+
+    Returns x', k*' in the inputs' dtype and device.
+    """
+    n, dt, dev = x.shape[0], x.dtype, x.device
+    d_e = _uniform(n, ERROR_HALF * scale, gen, N_STATE).to(dt).to(dev)
+    d_u = _uniform(n, UREF_HALF * scale, gen, 9).to(dt).to(dev)
+    err = ERROR_HALF.to(dt).to(dev)
+    e = torch.maximum(torch.minimum(x - x_ref + d_e, err), -err)
+    box = STATE_HALF.to(dt).to(dev)
+    hover = hover_feedforward(p).to(dt).to(dev)
+    u = torch.maximum(torch.minimum(u_ref + d_u, hover + UREF_HALF), hover - UREF_HALF)
+    return torch.maximum(torch.minimum(x_ref + e, box), -box), u
+
+
 @lru_cache(maxsize=8)
-def _reference(name: str, p: PhysicalParams, n_steps: int) -> tuple[torch.Tensor, torch.Tensor]:
-    return ReferenceStream(name, p, DT).rollout(n_steps)
+def _references(p: PhysicalParams, n_steps: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """x* (3, n_steps, 18), k* (3, n_steps, 9) of ``TRAJECTORIES``."""
+    return rollouts(TRAJECTORIES, p, DT, n_steps)
 
 
 def sample_envelope(
@@ -87,8 +107,8 @@ def sample_envelope(
     n_steps = max(1, int(round(horizon_s / DT)))
     shares = [n // len(TRAJECTORIES) + (i < n % len(TRAJECTORIES)) for i in range(len(TRAJECTORIES))]
     xs, xrs, urs = [], [], []
-    for name, m in zip(TRAJECTORIES, shares):
-        ref_x, ref_k = _reference(name, p, n_steps)
+    refs_x, refs_k = _references(p, n_steps)
+    for ref_x, ref_k, m in zip(refs_x, refs_k, shares):
         idx = torch.randint(0, n_steps, (m,), generator=gen)
         xrs.append(ref_x[idx])
         urs.append(ref_k[idx])

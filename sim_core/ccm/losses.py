@@ -15,6 +15,7 @@ the hinge scale-free (and shifting lam a pure shift).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 
@@ -123,15 +124,32 @@ class Screen:
     p2: torch.Tensor
 
 
+def generalised_below(X: torch.Tensor, W: torch.Tensor, level: float) -> torch.Tensor:
+    """(B,) bool: every eigenvalue of R^-1 X R^-T (W = R R^T) is below ``level``.
+
+    By congruence with R, exactly when level W - X is positive definite: one Cholesky
+    factorisation, with no factorisation of W and no triangular solves.
+    """
+    return torch.linalg.cholesky_ex(level * W - X).info == 0
+
+
 def screen(c: Conditions, *, lam: float, w_ub: float, margin: float) -> Screen:
-    """The hinges' and conditions' verdicts per sample, by Cholesky tests (``all_below``)."""
+    """The hinges' and conditions' verdicts per sample, by Cholesky tests.
+
+    With margin >= 0 a sample whose hinges are all zero satisfies both conditions, so the
+    conditions themselves are tested on the active samples only.
+    """
     with torch.no_grad():
-        R = torch.linalg.cholesky(c.W)
-        Xq = _solve_sym(R, c.Q0)
-        Xd = _solve_sym(R[:, Q_BLOCK, Q_BLOCK], c.C1_0)
+        Wq = c.W[:, Q_BLOCK, Q_BLOCK]
         hinge = -(2 * lam + margin)
-        active = ~all_below(Xq, hinge) | ~all_below(Xd, hinge) | ~all_below(c.W, w_ub)
-        return Screen(active, all_below(Xq, -2 * lam), all_below(Xd, -2 * lam))
+        active = ~generalised_below(c.Q0, c.W, hinge) | ~generalised_below(c.C1_0, Wq, hinge) | ~all_below(c.W, w_ub)
+        test = active if margin >= 0 else torch.ones_like(active)
+        p1, p2 = ~test, ~test
+        idx = test.nonzero().squeeze(-1)
+        if idx.numel():
+            p1 = p1.index_put((idx,), generalised_below(c.Q0[idx], c.W[idx], -2 * lam))
+            p2 = p2.index_put((idx,), generalised_below(c.C1_0[idx], Wq[idx], -2 * lam))
+        return Screen(active, p1, p2)
 
 
 def _model_terms(
@@ -177,43 +195,55 @@ def batch_loss(
     margin: float,
     c2_weight: float = 1.0,
     compile: bool = False,
-) -> tuple[torch.Tensor, dict[str, float]]:
-    """``training_loss`` of the batch, with the same value and gradient, computed cheaply.
+) -> tuple[torch.Tensor, dict[str, float], torch.Tensor]:
+    """``training_loss`` of the batch, with the same value and gradient, computed cheaply,
+    and which samples have a non-zero hinge: (B,) bool.
 
     With C2 built into the metric every term is a hinge, so samples that satisfy all conditions
     contribute nothing: a no-grad pass finds the active ones and only those are differentiated.
-    Otherwise (the C2 penalty is active everywhere) the whole batch is differentiated.
+    Otherwise (the C2 penalty is active everywhere) the whole batch is differentiated, and every
+    sample counts as active.
     compile: differentiate through ``model_terms_compiled``.
     """
     if not model.c2_by_construction:
-        return model_loss(model, s, lam=lam, w_ub=w_ub, margin=margin, c2_weight=c2_weight, compile=compile)
+        loss, parts = model_loss(model, s, lam=lam, w_ub=w_ub, margin=margin, c2_weight=c2_weight, compile=compile)
+        return loss, parts, torch.ones(len(s), dtype=torch.bool, device=s.x.device)
     with torch.no_grad():
         sc = screen(conditions(model, s), lam=lam, w_ub=w_ub, margin=margin)
     idx = sc.active.nonzero().squeeze(-1)
     stats = {"p1": sc.p1.double().mean().item(), "p2": sc.p2.double().mean().item(), "active": idx.numel() / len(s)}
     if idx.numel() == 0:
         zero = sum(q.sum() for q in model.parameters()) * 0.0  # keeps backward() valid
-        return zero, {"contraction": 0.0, "dual1": 0.0, "bound": 0.0, **stats}
+        return zero, {"contraction": 0.0, "dual1": 0.0, "bound": 0.0, **stats}, sc.active
     loss, parts = model_loss(model, s.index(idx), lam=lam, w_ub=w_ub, margin=margin, compile=compile)
     frac = idx.numel() / len(s)
     parts = {k: v * frac for k, v in parts.items() if k not in ("p1", "p2")}
-    return loss * frac, {**parts, **stats}
+    return loss * frac, {**parts, **stats}, sc.active
 
 
-def eig_hinge(X: torch.Tensor, shift: float, *, prescreen: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+def eig_hinge(
+    X: torch.Tensor, shift: float, *, prescreen: Literal[None, "gershgorin", "cholesky"] = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """sum_b sum_k relu(eig_k(X_b) + shift) with its exact gradient, and the largest eigenvalues.
 
     X: (B, n, n) symmetric -> (scalar, (B,)). One eigendecomposition without autograd: the
     gradient of eig_k is v_k v_k^T, which is what sum_k [eig_k + shift > 0] v_k^T X v_k gives
-    with the eigenvectors held. prescreen: where the Gershgorin bound already clears the hinge,
-    skip the eigendecomposition (the returned value for those rows is that bound).
+    with the eigenvectors held. prescreen: skip the eigendecomposition of the rows that a cheap
+    test already clears of the hinge, the Gershgorin bound (the returned value for those rows is
+    that bound) or a Cholesky test of -shift I - X (the returned value is -shift, above their
+    largest eigenvalue).
     """
     with torch.no_grad():
         Xr = X
-        if prescreen:
+        if prescreen == "gershgorin":
             d = X.diagonal(dim1=-2, dim2=-1)
             top = (d + X.abs().sum(-1) - d.abs()).amax(-1)
             rows = (top + shift > 0).nonzero().squeeze(-1)
+        elif prescreen == "cholesky":
+            below = all_below(X, -shift)
+            top = torch.full(below.shape, -shift, dtype=X.dtype, device=X.device)
+            rows = (~below).nonzero().squeeze(-1)
+        if prescreen:
             Xr = X[rows]
         lam, V = torch.linalg.eigh(Xr)
         top = lam[:, -1] if not prescreen else top.index_put((rows,), lam[:, -1])
@@ -235,8 +265,12 @@ def loss_terms(
     R = torch.linalg.cholesky(c.W)
     # W_qq = R_qq R_qq^T with R_qq the leading block of R: no second factorisation for C1.
     contraction, mu_top = eig_hinge(_solve_sym(R, c.Q0), 2 * lam + margin)
-    dual1, nu_top = eig_hinge(_solve_sym(R[:, Q_BLOCK, Q_BLOCK], c.C1_0), 2 * lam + margin)
-    bound, _ = eig_hinge(c.W, -w_ub, prescreen=True)
+    # Dual condition 1 rarely binds once trained (its hinge is active in about 3 % of the samples
+    # active at all); with a margin, the rows a Cholesky test clears still count as satisfied.
+    dual1, nu_top = eig_hinge(
+        _solve_sym(R[:, Q_BLOCK, Q_BLOCK], c.C1_0), 2 * lam + margin, prescreen="cholesky" if margin > 0 else None
+    )
+    bound, _ = eig_hinge(c.W, -w_ub, prescreen="gershgorin")
     contraction, dual1, bound = contraction / B, dual1 / B, bound / B
     loss = contraction + dual1 + bound
     parts = {"contraction": contraction, "dual1": dual1, "bound": bound}

@@ -25,8 +25,9 @@ from tqdm import tqdm
 
 from sim_core.ccm import certify as cert
 from sim_core.ccm.checkpoint import CheckpointError, load_plain, save_checkpoint
-from sim_core.ccm.data import Samples, generator, sample_envelope, sample_training
+from sim_core.ccm.data import Samples, generator, jitter, sample_envelope, sample_training
 from sim_core.ccm.device import DeviceError, select_device
+from sim_core.ccm.hard import HardPool
 from sim_core.ccm.losses import batch_loss, conditions, model_loss, screen
 from sim_core.ccm.model import ARCHS, HIDDEN, MAX_METRIC_HIDDEN, CCMModel, build_model
 from sim_core.params import PhysicalParams
@@ -74,6 +75,14 @@ class TrainConfig(BaseModel):
     # One thread: on a shared 2-core machine two OpenMP threads stall each other under load.
     threads: int | None = Field(1, ge=1, le=256, description="torch intra-op threads (null: torch's default)")
     compile: bool = Field(True, description="torch.compile the loss (a ~50 s build cold, seconds from the cache; eager if the build fails)")
+    hard_steps: int = Field(
+        0, ge=0, le=64, description="extra steps after each step, each on hard_batch samples of the pool of hinge-active ones the steps' screens found (0: off)"
+    )
+    hard_batch: int = Field(256, ge=1, le=65536, description="samples per hard step")
+    hard_jitter: float = Field(
+        0.0, ge=0, le=1, description="hard steps train on new samples near the pool's: error and k* moved by up to this share of their half-widths (0: the pool's own samples)"
+    )
+    hard_pool: int = Field(65536, ge=1, le=4_194_304, description="the pool keeps this many most recently found active samples")
     certify_samples: int = Field(32768, ge=0, le=1_048_576, description="held-out samples in the card (0: skip)")
     certify_horizon_s: float = Field(63.0, gt=0, le=1000, description="span of the references certified")
     certify_lam: float | None = Field(
@@ -172,7 +181,9 @@ def _validate(model: CCMModel, val: Samples, cfg: TrainConfig) -> dict[str, floa
 
 
 def _build(n: int, stream: str, cfg: TrainConfig, p: PhysicalParams, dtype: torch.dtype, *, progress: bool) -> Samples:
-    # Model terms are computed in float64 and cast chunk by chunk, bounding the peak memory.
+    # Model terms are computed in the training precision, chunk by chunk (bounding the peak
+    # memory): in float32 their relative error is about 5e-7 of each term's largest entry, and
+    # the build takes a third of the float64 time.
     gen = generator(stream, cfg.seed)
     n_env = int(round(n * cfg.envelope_fraction))
     x, x_ref, u_ref = sample_training(n - n_env, gen, p, small_error_fraction=cfg.small_error_fraction)
@@ -180,7 +191,7 @@ def _build(n: int, stream: str, cfg: TrainConfig, p: PhysicalParams, dtype: torc
         env = sample_envelope(n_env, gen, p, horizon_s=cfg.certify_horizon_s)
         x, x_ref, u_ref = (torch.cat([a, b]) for a, b in zip((x, x_ref, u_ref), env))
     chunks = tqdm(range(0, n, DATA_CHUNK), desc=f"{stream} set: model Jacobians", unit="chunk", disable=not progress, leave=False)
-    parts = [Samples.build(*(v[i : i + DATA_CHUNK] for v in (x, x_ref, u_ref)), p, fast=True).to(dtype) for i in chunks]
+    parts = [Samples.build(*(v[i : i + DATA_CHUNK].to(dtype) for v in (x, x_ref, u_ref)), p, fast=True) for i in chunks]
     return Samples.cat(parts)
 
 
@@ -226,6 +237,7 @@ def train(
     model = build_model(cfg.arch, f_b=cfg.f_b, a=cfg.a, w_lb=cfg.w_lb, metric_hidden=cfg.metric_hidden).to(dtype)
     opt = make_optimizer(model, cfg.lr)
     start_epoch, wall_prev, history = 0, 0.0, []
+    pool = HardPool(cfg.hard_pool)
     best: dict[str, Any] = {"epoch": -1, "p1": -1.0, "loss": math.inf, "state": None}
     sp = state_path(out)
     if resume:
@@ -241,7 +253,13 @@ def train(
             raise TrainError(f"{sp}: training state does not fit the model ({str(e).splitlines()[0][:200]})") from None
         start_epoch, wall_prev, history = st["epoch"], st["wall_s"], json.loads(st["history"])
         best = {**json.loads(st["best"]), "state": st["best_state"]}
+        saved = st["pool"]
+        if not (isinstance(saved, torch.Tensor) and saved.dim() == 1 and saved.dtype == torch.long
+                and (saved.numel() == 0 or (int(saved.min()) >= 0 and int(saved.max()) < cfg.n_train))):
+            raise TrainError(f"{sp}: the saved hard-sample pool is not a list of training indices")
+        pool = HardPool(cfg.hard_pool, saved)
     model.to(device)
+    pool.to(device)
 
     t0 = time.perf_counter()
     train_set, val_set = _build_data(cfg, p, dtype, progress=progress)
@@ -250,9 +268,34 @@ def train(
     steps_per_epoch = math.ceil(cfg.n_train / cfg.batch)
     total = steps_per_epoch * cfg.epochs
 
+    kw = dict(lam=cfg.lam, w_ub=cfg.w_ub, margin=cfg.margin, c2_weight=cfg.c2_weight)
     use_compile = cfg.compile
+
+    def step_on(batch: Samples, where: str) -> tuple[float, dict[str, float], torch.Tensor]:
+        """One optimiser step on ``batch``; its samples' hinge-active mask."""
+        nonlocal use_compile
+        try:
+            loss, parts, active = batch_loss(model, batch, **kw, compile=use_compile)
+        except Exception as e:  # noqa: BLE001 - a build failure (no C++ compiler, no triton...)
+            if not use_compile:
+                raise
+            use_compile = False
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0][:200]
+            tqdm.write(f"slungsim train: torch.compile failed ({type(e).__name__}: {first}); training eagerly")
+            loss, parts, active = batch_loss(model, batch, **kw)
+        value = loss.item()
+        if not math.isfinite(value):
+            bad = ", ".join(k2 for k2, v in parts.items() if not math.isfinite(v)) or "loss"
+            raise TrainError(f"{where}: non-finite loss ({bad}); no model written")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        opt.step()
+        return value, parts, active
+
     for epoch in range(start_epoch, cfg.epochs):
         perm = torch.randperm(cfg.n_train, generator=torch.Generator().manual_seed(cfg.seed * 100003 + epoch))
+        draws = torch.Generator().manual_seed(cfg.seed * 100003 + epoch + 50021)
         bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False)
         run: dict[str, float] = {}
         model.train()
@@ -261,25 +304,21 @@ def train(
             for g in opt.param_groups:
                 g["lr"] = lr_at(cfg, step, total)
             idx = perm[k * cfg.batch : (k + 1) * cfg.batch].to(device)
-            batch = train_set.index(idx)
-            kw = dict(lam=cfg.lam, w_ub=cfg.w_ub, margin=cfg.margin, c2_weight=cfg.c2_weight)
-            try:
-                loss, parts = batch_loss(model, batch, **kw, compile=use_compile)
-            except Exception as e:  # noqa: BLE001 - a build failure (no C++ compiler, no triton...)
-                if not use_compile:
-                    raise
-                use_compile = False
-                first = (str(e).strip().splitlines() or [type(e).__name__])[0][:200]
-                tqdm.write(f"slungsim train: torch.compile failed ({type(e).__name__}: {first}); training eagerly")
-                loss, parts = batch_loss(model, batch, **kw)
-            if not math.isfinite(loss.item()):
-                bad = ", ".join(k2 for k2, v in parts.items() if not math.isfinite(v)) or "loss"
-                raise TrainError(f"epoch {epoch + 1}, step {k + 1}: non-finite loss ({bad}); no model written")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-            opt.step()
-            for key, v in {"loss": loss.item(), **parts}.items():
+            value, parts, active = step_on(train_set.index(idx), f"epoch {epoch + 1}, step {k + 1}")
+            if cfg.hard_steps:
+                pool.add(idx, active)
+                for _ in range(cfg.hard_steps):
+                    if not len(pool):
+                        break
+                    pick = pool.draw(cfg.hard_batch, draws)
+                    hard = train_set.index(pool.indices[pick])
+                    if cfg.hard_jitter:
+                        x, u_ref = jitter(hard.x, hard.x_ref, hard.u_ref, cfg.hard_jitter, draws, p)
+                        hard = Samples.build(x, hard.x_ref, u_ref, p, fast=True)
+                    *_, still = step_on(hard, f"epoch {epoch + 1}, step {k + 1} (hard samples)")
+                    pool.settle(pick, still)
+                parts = {**parts, "pool": float(len(pool))}
+            for key, v in {"loss": value, **parts}.items():
                 run[key] = run.get(key, 0.0) + v
             bar.set_postfix(
                 loss=f"{run['loss'] / (k + 1):.4f}",
@@ -308,7 +347,7 @@ def train(
                 f"epoch {epoch + 1}/{cfg.epochs}: train loss {record['train']['loss']:.4f} p1 {record['train']['p1']:.4f}"
                 f" | val loss {val['loss']:.4f} p1 {val['p1']:.4f} p2 {val['p2']:.4f} | {wall:.0f} s"
             )
-        _save_state(sp, cfg_json, model, opt, epoch + 1, wall, history, best)
+        _save_state(sp, cfg_json, model, opt, epoch + 1, wall, history, best, pool)
         if on_epoch is not None:
             on_epoch(record)
 
@@ -369,7 +408,7 @@ def _cpu_state(model: CCMModel) -> dict[str, torch.Tensor]:
     return {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
 
 
-def _save_state(path: Path, cfg_json: str, model, opt, epoch: int, wall: float, history, best) -> None:
+def _save_state(path: Path, cfg_json: str, model, opt, epoch: int, wall: float, history, best, pool) -> None:
     obj = {
         "format": STATE_FORMAT,
         "config": cfg_json,
@@ -380,6 +419,7 @@ def _save_state(path: Path, cfg_json: str, model, opt, epoch: int, wall: float, 
         "history": json.dumps(history),
         "best": json.dumps({k: v for k, v in best.items() if k != "state"}),
         "best_state": best["state"],
+        "pool": pool.indices.cpu(),
     }
     tmp = path.with_name(path.name + ".tmp")
     torch.save(obj, tmp)
@@ -391,7 +431,7 @@ def _load_state(path: Path) -> dict[str, Any]:
         st = load_plain(path, max_bytes=MAX_STATE_BYTES)
     except CheckpointError as e:
         raise TrainError(f"cannot resume: {e}") from None
-    keys = ("config", "epoch", "wall_s", "model", "optimizer", "history", "best", "best_state")
+    keys = ("config", "epoch", "wall_s", "model", "optimizer", "history", "best", "best_state", "pool")
     if not isinstance(st, dict) or st.get("format") != STATE_FORMAT or any(k not in st for k in keys):
         raise TrainError(f"{path}: not a slungsim training state")
     return st
