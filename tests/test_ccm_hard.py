@@ -33,3 +33,4 @@ def test_draw_is_distinct_members_and_settle_drops_the_satisfied():
 def test_capacity_must_be_positive():
     with pytest.raises(ValueError, match="capacity"):
         HardPool(0)
+

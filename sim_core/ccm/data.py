@@ -75,25 +75,6 @@ def sample_training(
     return x, x_ref, u_ref
 
 
-def jitter(
-    x: torch.Tensor, x_ref: torch.Tensor, u_ref: torch.Tensor, scale: float, gen: torch.Generator, p: PhysicalParams
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """New samples near given ones: x (B, 18), k* (B, 9) moved by U(-scale, scale) times the
-    training error and k* half-widths, kept inside the training distribution's support (x* held).
-
-    Returns x', k*' in the inputs' dtype and device.
-    """
-    n, dt, dev = x.shape[0], x.dtype, x.device
-    d_e = _uniform(n, ERROR_HALF * scale, gen, N_STATE).to(dt).to(dev)
-    d_u = _uniform(n, UREF_HALF * scale, gen, 9).to(dt).to(dev)
-    err = ERROR_HALF.to(dt).to(dev)
-    e = torch.maximum(torch.minimum(x - x_ref + d_e, err), -err)
-    box = STATE_HALF.to(dt).to(dev)
-    hover = hover_feedforward(p).to(dt).to(dev)
-    u = torch.maximum(torch.minimum(u_ref + d_u, hover + UREF_HALF), hover - UREF_HALF)
-    return torch.maximum(torch.minimum(x_ref + e, box), -box), u
-
-
 @lru_cache(maxsize=8)
 def _references(p: PhysicalParams, n_steps: int) -> tuple[torch.Tensor, torch.Tensor]:
     """x* (3, n_steps, 18), k* (3, n_steps, 9) of ``TRAJECTORIES``."""

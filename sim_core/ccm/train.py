@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from sim_core.ccm import certify as cert
 from sim_core.ccm.checkpoint import CheckpointError, load_plain, save_checkpoint
-from sim_core.ccm.data import Samples, generator, jitter, sample_envelope, sample_training
+from sim_core.ccm.data import Samples, generator, sample_envelope, sample_training
 from sim_core.ccm.device import DeviceError, select_device
 from sim_core.ccm.hard import HardPool
 from sim_core.ccm.losses import batch_loss, conditions, model_loss, screen
@@ -48,19 +48,19 @@ class TrainConfig(BaseModel):
 
     arch: Literal[ARCHS] = Field("c3m-structured", description="metric architecture")
     metric_hidden: int = Field(HIDDEN, ge=1, le=MAX_METRIC_HIDDEN, description="hidden units of the metric networks (the controller's stay 128)")
-    n_train: int = Field(786432, ge=1, le=4_194_304, description="training samples")
+    n_train: int = Field(1179648, ge=1, le=4_194_304, description="training samples")
     n_val: int = Field(8192, ge=1, le=1_048_576, description="validation samples (model selection)")
-    batch: int = Field(256, ge=1, le=65536)
-    epochs: int = Field(12, ge=1, le=10000)
-    lr: float = Field(1e-3, gt=0, le=1.0, description="initial learning rate (Adam)")
+    batch: int = Field(1024, ge=1, le=65536)
+    epochs: int = Field(4, ge=1, le=10000)
+    lr: float = Field(2e-3, gt=0, le=1.0, description="initial learning rate (Adam)")
     lr_final: float = Field(5e-5, ge=0, le=1.0, description="learning rate at the last step (cosine decay)")
     warmup_steps: int = Field(100, ge=0, le=1_000_000, description="linear warm-up steps")
     grad_clip: float = Field(10.0, gt=0, le=1e6, description="max gradient norm")
     small_error_fraction: float = Field(
-        0.5, ge=0, le=1, description="share of samples with the error box scaled by U(0, 1) (0: the authors' distribution)"
+        0.25, ge=0, le=1, description="share of the training-distribution samples with the error box scaled by U(0, 1) (0: the authors' distribution)"
     )
     envelope_fraction: float = Field(
-        0.0, ge=0, le=1, description="share of the training and validation samples drawn around the three references over certify_horizon_s (the envelope certify checks)"
+        0.3, ge=0, le=1, description="share of the training and validation samples drawn around the three references over certify_horizon_s (the envelope certify checks)"
     )
     lam: float = Field(0.5, ge=0, le=10, description="contraction rate lambda")
     margin: float = Field(0.2, ge=0, le=10, description="hinge margin on the normalised eigenvalues [1/s]")
@@ -72,16 +72,14 @@ class TrainConfig(BaseModel):
     seed: int = Field(0, ge=0, le=2**31 - 1)
     device: str = Field("cpu", pattern=r"^(cpu|cuda(:\d+)?)$")
     dtype: Literal["float32", "float64"] = Field("float32", description="training precision (certification is float64)")
-    # One thread: on a shared 2-core machine two OpenMP threads stall each other under load.
-    threads: int | None = Field(1, ge=1, le=256, description="torch intra-op threads (null: torch's default)")
+    # Two threads run a batch-1024 step at half the cost per sample of one thread at batch 256
+    # (docs/benchmarks.md); on a 2-core machine under other load, one may be the better choice.
+    threads: int | None = Field(2, ge=1, le=256, description="torch intra-op threads (null: torch's default)")
     compile: bool = Field(True, description="torch.compile the loss (a ~50 s build cold, seconds from the cache; eager if the build fails)")
     hard_steps: int = Field(
-        0, ge=0, le=64, description="extra steps after each step, each on hard_batch samples of the pool of hinge-active ones the steps' screens found (0: off)"
+        1, ge=0, le=64, description="extra steps after each step, each on hard_batch samples of the pool of hinge-active ones the steps' screens found (0: off)"
     )
     hard_batch: int = Field(256, ge=1, le=65536, description="samples per hard step")
-    hard_jitter: float = Field(
-        0.0, ge=0, le=1, description="hard steps train on new samples near the pool's: error and k* moved by up to this share of their half-widths (0: the pool's own samples)"
-    )
     hard_pool: int = Field(65536, ge=1, le=4_194_304, description="the pool keeps this many most recently found active samples")
     certify_samples: int = Field(32768, ge=0, le=1_048_576, description="held-out samples in the card (0: skip)")
     certify_horizon_s: float = Field(63.0, gt=0, le=1000, description="span of the references certified")
@@ -312,9 +310,6 @@ def train(
                         break
                     pick = pool.draw(cfg.hard_batch, draws)
                     hard = train_set.index(pool.indices[pick])
-                    if cfg.hard_jitter:
-                        x, u_ref = jitter(hard.x, hard.x_ref, hard.u_ref, cfg.hard_jitter, draws, p)
-                        hard = Samples.build(x, hard.x_ref, u_ref, p, fast=True)
                     *_, still = step_on(hard, f"epoch {epoch + 1}, step {k + 1} (hard samples)")
                     pool.settle(pick, still)
                 parts = {**parts, "pool": float(len(pool))}
