@@ -48,15 +48,16 @@ def test_shipped_default_meets_the_thresholds():
     rep = certify(load(), samples=4096, envelope_samples=1536, horizon_s=20.0, seed=11)
     td, env = rep["training_distribution"], rep["envelope"]
     assert rep["settings"]["f_b"] == 3.0 and rep["settings"]["a"] == 0.3
-    # the issue's thresholds on the authors' distribution
-    assert td["p1"] >= 0.95 and td["p1_lam0"] >= 0.99 and td["p2"] >= 0.99
+    # on the authors' distribution (the card: p1 0.986, 0.998 at lambda = 0); 4,096 samples
+    assert td["p1"] >= 0.975 and td["p1_lam0"] >= 0.995 and td["p2"] >= 0.99
     assert td["c2_max_abs"] < 1e-10
     assert rep["settings"]["c2_evaluated"] is False
     # evaluated, C2 is zero in the structured metric: what the screen relies on to skip it
     exact = certify(load(), samples=256, envelope=False, seed=11, exact=True)
     assert exact["settings"]["c2_evaluated"] is True and exact["training_distribution"]["c2_max_abs"] == 0.0
-    # around the references (on and near x*, which the authors' distribution never samples)
-    assert env["p1_lam0"] >= 0.97 and env["p1"] >= 0.8 and env["p2"] >= 0.99
+    # around the references (on and near x*, which the authors' distribution never samples): the
+    # issue's goals, p1 >= 0.99 at lambda = 0.5 and >= 0.999 at 0 (the card: 0.999 and 1.000)
+    assert env["p1"] >= 0.99 and env["p1_lam0"] >= 0.999 and env["p2"] >= 0.99
 
 
 def test_shipped_default_has_a_matching_card():
@@ -70,7 +71,7 @@ def test_shipped_default_has_a_matching_card():
         c = card["certification"][name]
         assert c["k"] == round((1 - c["p1"]) * c["n"]) and c["k_lam0"] == round((1 - c["p1_lam0"]) * c["n"])
         assert c["cp_upper"] == clopper_pearson_upper(c["k"], c["n"], card["certification"]["settings"]["confidence"])
-    assert card["train_wall_s"] < 30 * 60
+    assert card["wall_s"] < 10 * 60  # data, training and certification, as the card measured them
     assert Path(DEFAULT_CHECKPOINT).stat().st_size < 5 * 1024 * 1024
 
 

@@ -100,16 +100,23 @@ def test_envelope_samples_are_near_the_references():
     assert (x_ref[:, 9:12].abs() <= 0.31).all()  # reference speeds of the three paths
 
 
+def _untrained(n: int, *, seed: int):
+    """n validation samples, a small untrained structured model, its conditions and rates there."""
+    x, x_ref, u_ref = sample_training(n, generator("validate", seed), P)
+    s = Samples.build(x, x_ref, u_ref, P)
+    m = _model("c3m-structured", seed=4, scale=0.3)
+    with torch.no_grad():
+        c = conditions(m, s)
+        mu, nu = rates(c)
+    return s, m, c, mu, nu
+
+
 @pytest.mark.slow
 def test_active_set_loss_equals_full_batch():
     """Differentiating only the samples with an active hinge changes neither value nor gradient,
     eagerly or through the compiled loss the trainer uses by default."""
-    x, x_ref, u_ref = sample_training(64, generator("validate", 5), P)
-    s = Samples.build(x, x_ref, u_ref, P)
-    m = _model("c3m-structured", seed=4, scale=0.3)
+    s, m, _, mu, nu = _untrained(64, seed=5)
     # An untrained model violates everything; shift the hinge so that about half the samples pass.
-    with torch.no_grad():
-        mu, nu = rates(conditions(m, s))
     kw = dict(lam=0.0, w_ub=10.0, margin=-float(torch.maximum(mu[:, -1], nu[:, -1]).median()))
     results = []
     for fn in (
@@ -151,12 +158,7 @@ def test_generalised_below_agrees_with_the_normalised_eigenvalues():
 def test_screen_verdicts_agree_with_the_rates():
     """With a positive margin the screen tests the conditions on the active samples only; its
     verdicts must still be those of the eigenvalues on every sample."""
-    x, x_ref, u_ref = sample_training(256, generator("validate", 6), P)
-    s = Samples.build(x, x_ref, u_ref, P)
-    m = _model("c3m-structured", seed=4, scale=0.3)
-    with torch.no_grad():
-        c = conditions(m, s)
-        mu, nu = rates(c)
+    s, m, c, mu, nu = _untrained(256, seed=6)
     lam = -0.5 * float(mu[:, -1].quantile(0.5))  # between two samples; about half satisfy it
     margin = 0.1 * abs(lam)
     sc = screen(c, lam=lam, w_ub=1e3, margin=margin)
