@@ -179,15 +179,18 @@ def test_certify_bad_checkpoints_are_one_line_errors(tmp_path, capsys):
         assert fragment in _one_line_error(capsys)
 
 
-def test_module_entry_point_exits_cleanly_on_bad_input(tmp_path):
+@pytest.mark.parametrize("first", [b"", b"\x80"], ids=["random", "random after the pickle opcode"])
+def test_module_entry_point_exits_cleanly_on_bad_input(tmp_path, first):
+    # With 0x80 first the bytes pass the format sniff and reach the unpickler, which warns
+    # before it fails (random bytes alone start so one time in 256).
     bad = tmp_path / "bad.pt"
-    bad.write_bytes(os.urandom(512))
+    bad.write_bytes(first + os.urandom(512))
     proc = subprocess.run(
         [sys.executable, "-m", "sim_core.ccm.cli", "certify", str(bad)],
         cwd=ROOT, capture_output=True, text=True, timeout=120,
     )
     assert proc.returncode != 0
-    assert proc.stderr.strip().count("\n") == 0 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().count("\n") == 0 and "Traceback" not in proc.stderr, proc.stderr
 
 
 def test_envelope_fraction_draws_that_share_around_the_references():

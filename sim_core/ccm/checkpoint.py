@@ -13,6 +13,7 @@ import json
 import os
 import pickle
 import re
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -122,7 +123,10 @@ def _sniff(data: bytes, name: str) -> None:
 
 def _safe_load(data: bytes, name: str) -> Any:
     try:
-        with torch.serialization.safe_globals(_NUMPY_SAFE):
+        # Damaged bytes that pass the sniff (a stray 0x80 first byte) make the unpickler warn
+        # before it fails; the CheckpointError below is the one message the user gets.
+        with torch.serialization.safe_globals(_NUMPY_SAFE), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
             return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:
         m = re.search(r"Unsupported global: GLOBAL ([\w.]+)", str(e))
