@@ -74,6 +74,16 @@ def test_a_failed_compile_trains_eagerly(tmp_path, capsys, monkeypatch):
     assert out.exists()
 
 
+def test_training_leaves_the_callers_thread_count(tmp_path):
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        train_mod.train(train_mod.TrainConfig(**{**TINY, "threads": 2, "certify_samples": 0}), tmp_path / "m.pt", progress=False)
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_resume_continues_to_the_same_result(tmp_path, monkeypatch):
     # hard steps on: the pool of hard samples must be saved and restored as well
     cfg = train_mod.TrainConfig(**{**TINY, "epochs": 2, "certify_samples": 0, "hard_steps": 2, "hard_batch": 16})

@@ -213,8 +213,25 @@ def train(
 
     on_epoch: called with each epoch's history record once its state is saved (a search
     scheduler reads the validation figures there; an exception it raises ends the run).
-    Raises TrainError (NaN, bad resume state) with the epoch and the reason.
+    Raises TrainError (NaN, bad resume state) with the epoch and the reason. The caller's torch
+    thread count is restored afterwards, however the run ends.
     """
+    threads = torch.get_num_threads()
+    try:
+        return _train(cfg, out, resume=resume, progress=progress, p=p, on_epoch=on_epoch)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(
+    cfg: TrainConfig,
+    out: str | os.PathLike,
+    *,
+    resume: bool,
+    progress: bool,
+    p: PhysicalParams | None,
+    on_epoch: Callable[[dict[str, Any]], None] | None,
+) -> dict[str, Any]:
     p = p or PhysicalParams()
     out = Path(out)
     try:
