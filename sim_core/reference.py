@@ -104,7 +104,8 @@ def reference_feedforward(name: str, t: torch.Tensor, p: PhysicalParams, mode: R
 
 def reference_step(p: PhysicalParams, dt: float, staging: FeedforwardStaging = "stage-times"):
     """One RK4 step of the undisturbed model under k*: step(x (1, 18), k (3, 9) at t_i,
-    t_i + dt/2, t_i + dt) -> (1, 18). With ``zoh`` every stage uses k[0].
+    t_i + dt/2, t_i + dt) -> (1, 18), or several references at once with x (R, 18) and
+    k (R, 3, 9). With ``zoh`` every stage uses k[..., 0, :].
 
     Holding k* lags the forcing by dt/2 on average, so the held x* trails the path by
     |v_p*| dt/2 and, on the circle, gains a velocity offset a_p*(0) dt/2 = 1e-4 m/s that the
@@ -116,7 +117,10 @@ def reference_step(p: PhysicalParams, dt: float, staging: FeedforwardStaging = "
     hold = staging == "zoh"
 
     def step(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
-        return rk4(x, dt, lambda y, c: dynamics.xdot(y, k[0 if hold else int(2 * c)].unsqueeze(0), zero_d, p))
+        # k (3, 9) for one reference; (R, 3, 9) with x (R, 18) steps R references at once
+        rows = k.unsqueeze(0) if k.dim() == 2 else k
+        d = zero_d if x.shape[0] == 1 else x.new_zeros(x.shape[0], 12)
+        return rk4(x, dt, lambda y, c: dynamics.xdot(y, rows[:, 0 if hold else int(2 * c)], d, p))
 
     return step
 
@@ -128,20 +132,13 @@ def rollouts(
     each row is what ``ReferenceStream(name, p, dt, staging=staging).rollout(n_steps)`` gives,
     at a fraction of the time (the cost of a step is mostly per call, not per row).
     """
-    for name in names:
-        if name not in TRAJECTORIES:
-            raise ValueError(f"unknown trajectory {name!r}; choose one of {', '.join(TRAJECTORIES)}")
-    if staging not in STAGINGS:
-        raise ValueError(f"unknown feed-forward staging {staging!r}; choose one of {', '.join(STAGINGS)}")
+    step = reference_step(p, dt, staging)
     t = (torch.arange(n_steps, dtype=torch.float64).unsqueeze(-1) + torch.tensor([0.0, 0.5, 1.0])) * dt
     ff = torch.stack([feedforward(name, t.flatten(), p).view(n_steps, 3, 9) for name in names])  # (R, n, 3, 9)
     x = torch.stack([initial_reference(name, p) for name in names])
-    zero_d = torch.zeros(len(names), 12, dtype=torch.float64)
-    hold = staging == "zoh"
     xs = [x]
     for i in range(n_steps - 1):
-        k = ff[:, i]
-        x = rk4(x, dt, lambda y, c: dynamics.xdot(y, k[:, 0 if hold else int(2 * c)], zero_d, p))
+        x = step(x, ff[:, i])
         xs.append(x)
     return torch.stack(xs, 1), ff[:, :, 0]
 

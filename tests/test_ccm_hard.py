@@ -30,7 +30,11 @@ def test_draw_is_distinct_members_and_settle_drops_the_satisfied():
     assert pool.draw(50, gen).numel() == 7  # never more than the pool holds
 
 
-def test_capacity_must_be_positive():
+def test_capacity_must_be_positive_and_a_saved_pool_must_be_indices():
     with pytest.raises(ValueError, match="capacity"):
         HardPool(0)
+    for bad in (torch.tensor([0.5]), torch.tensor([[1, 2]]), torch.tensor([3, 10]), torch.tensor([-1])):
+        with pytest.raises(ValueError, match="training indices"):
+            HardPool(8, bad, n=10)
+    assert HardPool(8, torch.tensor([3, 9]), n=10).indices.tolist() == [3, 9]
 

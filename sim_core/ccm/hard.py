@@ -16,14 +16,21 @@ import torch
 class HardPool:
     """Training-set indices whose hinge was active when last screened (most recent last).
 
-    capacity: the most recent this many are kept.
+    capacity: the most recent this many are kept. indices (a saved pool, e.g. from a resume
+    state) must be a 1-D long tensor of values in [0, n) when n, the training set's size, is given.
     """
 
-    def __init__(self, capacity: int, indices: torch.Tensor | None = None) -> None:
+    def __init__(self, capacity: int, indices: torch.Tensor | None = None, *, n: int | None = None) -> None:
         if capacity < 1:
             raise ValueError(f"pool capacity must be at least 1 (got {capacity})")
+        if indices is None:
+            indices = torch.zeros(0, dtype=torch.long)
+        elif not (isinstance(indices, torch.Tensor) and indices.dim() == 1 and indices.dtype == torch.long) or (
+            n is not None and indices.numel() and not (int(indices.min()) >= 0 and int(indices.max()) < n)
+        ):
+            raise ValueError("the hard-sample pool is not a list of training indices")
         self.capacity = int(capacity)
-        self.indices = (torch.zeros(0, dtype=torch.long) if indices is None else indices.long())[-self.capacity :]
+        self.indices = indices[-self.capacity :]
 
     def __len__(self) -> int:
         return self.indices.numel()

@@ -268,11 +268,10 @@ def _train(
             raise TrainError(f"{sp}: training state does not fit the model ({str(e).splitlines()[0][:200]})") from None
         start_epoch, wall_prev, history = st["epoch"], st["wall_s"], json.loads(st["history"])
         best = {**json.loads(st["best"]), "state": st["best_state"]}
-        saved = st["pool"]
-        if not (isinstance(saved, torch.Tensor) and saved.dim() == 1 and saved.dtype == torch.long
-                and (saved.numel() == 0 or (int(saved.min()) >= 0 and int(saved.max()) < cfg.n_train))):
-            raise TrainError(f"{sp}: the saved hard-sample pool is not a list of training indices")
-        pool = HardPool(cfg.hard_pool, saved)
+        try:
+            pool = HardPool(cfg.hard_pool, st["pool"], n=cfg.n_train)
+        except ValueError as e:
+            raise TrainError(f"{sp}: {e}") from None
     model.to(device)
     pool.to(device)
 
