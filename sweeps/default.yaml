@@ -25,3 +25,4 @@ space:                       # each trial draws one value of each
   n_train: {choice: [589824, 1179648, 1572864]}
   epochs: {int: [3, 6]}
   lr: {loguniform: [1.0e-3, 4.0e-3]}
+  uref_half: {uniform: [3.0, 4.0]}

@@ -222,3 +222,31 @@ def test_envelope_fraction_draws_that_share_around_the_references():
     exact = dynamics_terms(s.x, p)
     for k in ("f", "b", "dfv", "db"):
         torch.testing.assert_close(getattr(s.terms, k), getattr(exact, k), rtol=1e-12, atol=1e-12)
+
+
+def test_uref_half_sets_the_training_k_star_box_and_leaves_the_envelope_alone():
+    """k* of the training-distribution share spans hover +- uref_half (a wider box than the
+    +-3 N certify draws asks for robustness to k*, which neither network sees); the envelope's
+    k* stay the references' own."""
+    from sim_core.ccm.data import UREF_HALF, hover_feedforward
+    from sim_core.params import PhysicalParams
+
+    p = PhysicalParams()
+    hover = hover_feedforward(p)
+    spans = {}
+    for half in (UREF_HALF, 4.5):
+        cfg = train_mod.TrainConfig(n_train=4096, envelope_fraction=0.25, certify_horizon_s=5.0, uref_half=half)
+        s = train_mod._build(4096, "train", cfg, p, torch.float64, progress=False)
+        dev = (s.u_ref[:3072] - hover).abs()
+        assert float(dev.max()) <= half
+        spans[half] = float(dev.max())
+        env = s.u_ref[3072:]
+        if half == UREF_HALF:
+            env_default = env
+        else:
+            torch.testing.assert_close(env, env_default, rtol=0, atol=0)
+    assert spans[4.5] > UREF_HALF + 1.0  # the wider box is used, not clipped to the certified one
+    val = train_mod._build(4096, "validate", cfg, p, torch.float64, progress=False)
+    assert float((val.u_ref[:3072] - hover).abs().max()) <= UREF_HALF  # validation: the certified box
+    with pytest.raises(ValueError, match="uref_half"):
+        train_mod.load_config(None, {"uref_half": 0})

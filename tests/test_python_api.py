@@ -79,3 +79,18 @@ def test_example_random_initial_errors(tmp_path):
     initial = float(lines["initial payload error"].split("mean ")[1].split(" cm")[0]) * 10
     final = float(lines["final payload error"].split("mean ")[1].split(" mm")[0])
     assert final < initial  # converging (mm against mm)
+
+
+@pytest.mark.slow
+def test_example_k_star_sensitivity(tmp_path):
+    # The shipped default's violations come with k* far from hover (neither network sees k*):
+    # the same samples with k* at hover satisfy the condition more often.
+    r = _example("k_star_sensitivity.py", "--samples", "2048", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    own = float(lines[0].split("p1 ")[1].split(" ")[0])
+    at_hover = float(lines[-1].rsplit(" ", 1)[1])
+    assert lines[1].startswith("violating, by fifths of |k* - hover|") and len(lines) == 6
+    assert at_hover > own
+    bad = _example("k_star_sensitivity.py", "--samples", "3", cwd=tmp_path)
+    assert bad.returncode == 2 and "--samples must be in" in bad.stderr

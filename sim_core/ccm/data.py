@@ -56,7 +56,7 @@ def hover_feedforward(p: PhysicalParams) -> torch.Tensor:
 
 
 def sample_training(
-    n: int, gen: torch.Generator, p: PhysicalParams, *, small_error_fraction: float = 0.0
+    n: int, gen: torch.Generator, p: PhysicalParams, *, small_error_fraction: float = 0.0, uref_half: float = UREF_HALF
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """x, x* (n, 18), k* (n, 9) from the authors' training distribution.
 
@@ -66,7 +66,7 @@ def sample_training(
     """
     x_ref = _uniform(n, STATE_HALF, gen, N_STATE)
     e = _uniform(n, ERROR_HALF, gen, N_STATE)
-    u_ref = hover_feedforward(p) + _uniform(n, UREF_HALF, gen, 9)
+    u_ref = hover_feedforward(p) + _uniform(n, uref_half, gen, 9)
     if small_error_fraction > 0:
         scaled = torch.rand(n, generator=gen, dtype=torch.float64) < small_error_fraction
         s = torch.rand(n, generator=gen, dtype=torch.float64)

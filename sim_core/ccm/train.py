@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from sim_core.ccm import certify as cert
 from sim_core.ccm.checkpoint import CheckpointError, load_plain, save_checkpoint
-from sim_core.ccm.data import Samples, generator, sample_envelope, sample_training
+from sim_core.ccm.data import UREF_HALF, Samples, generator, sample_envelope, sample_training
 from sim_core.ccm.device import DeviceError, select_device
 from sim_core.ccm.hard import HardPool
 from sim_core.ccm.losses import batch_loss, conditions, model_loss, screen
@@ -61,6 +61,9 @@ class TrainConfig(BaseModel):
     )
     envelope_fraction: float = Field(
         0.3, ge=0, le=1, description="share of the training and validation samples drawn around the three references over certify_horizon_s (the envelope certify checks)"
+    )
+    uref_half: float = Field(
+        3.0, gt=0, le=10, description="half-width [N] of the training set's k* box about hover (validation and certify draw 3.0)"
     )
     lam: float = Field(0.5, ge=0, le=10, description="contraction rate lambda")
     margin: float = Field(0.2, ge=0, le=10, description="hinge margin on the normalised eigenvalues [1/s]")
@@ -184,7 +187,11 @@ def _build(n: int, stream: str, cfg: TrainConfig, p: PhysicalParams, dtype: torc
     # the build takes a third of the float64 time.
     gen = generator(stream, cfg.seed)
     n_env = int(round(n * cfg.envelope_fraction))
-    x, x_ref, u_ref = sample_training(n - n_env, gen, p, small_error_fraction=cfg.small_error_fraction)
+    # Neither network sees k*, so the condition must hold across its box at every (x, x*); a
+    # wider training box asks for that margin. Validation stays on the certified box, so model
+    # selection and a sweep's early stopping compare runs on one distribution.
+    half = cfg.uref_half if stream == "train" else UREF_HALF
+    x, x_ref, u_ref = sample_training(n - n_env, gen, p, small_error_fraction=cfg.small_error_fraction, uref_half=half)
     if n_env:
         env = sample_envelope(n_env, gen, p, horizon_s=cfg.certify_horizon_s)
         x, x_ref, u_ref = (torch.cat([a, b]) for a, b in zip((x, x_ref, u_ref), env))
