@@ -16,8 +16,8 @@ import argparse
 import torch
 
 import sim_core
+from sim_core.ccm.certify import evaluate
 from sim_core.ccm.data import Samples, generator, hover_feedforward, sample_training
-from sim_core.ccm.losses import conditions, rates
 from sim_core.state import CABLE_VEL
 
 torch.set_num_threads(2)
@@ -37,20 +37,18 @@ x, x_ref, u_ref = sample_training(args.samples, generator("certify", args.seed),
 hover = hover_feedforward(p)
 
 
-def top_rate(u: torch.Tensor) -> torch.Tensor:
-    """Largest contraction rate per sample at k* = u: (N,)."""
-    s = Samples.build(x, x_ref, u, p, fast=True)
-    with torch.no_grad():
-        return torch.cat([rates(conditions(model, s.index(slice(i, i + 4096))))[0][:, -1] for i in range(0, len(x), 4096)])
+def figures(u: torch.Tensor) -> dict:
+    """``certify``'s figures (float64) on the samples with k* = u."""
+    return evaluate(model, Samples.build(x, x_ref, u, p, fast=True), lam=args.lam)
 
 
-violated = top_rate(u_ref) >= -2 * args.lam
-print(f"{args.samples} samples, lambda {args.lam}: p1 {1 - violated.double().mean().item():.4f} (k = {int(violated.sum())})")
+own = figures(u_ref)
+violated = ~(own["max_eig"] < 0)  # certify's verdict: NaN counts as a violation
+print(f"{args.samples} samples, lambda {args.lam}: p1 {own['p1']:.4f} (k = {own['k']})")
 for name, v in (("|k* - hover| [N]", (u_ref - hover).norm(dim=-1)), ("|cable velocities| [1/s]", x[:, CABLE_VEL].norm(dim=-1))):
     edges = torch.quantile(v, torch.linspace(0, 1, 6, dtype=v.dtype))
     fifth = torch.bucketize(v, edges[1:-1])
     cells = [f"{edges[i]:.2f}-{edges[i + 1]:.2f}: {100 * violated[fifth == i].double().mean().item():.2f} %" for i in range(5)]
     print(f"violating, by fifths of {name}: " + " | ".join(cells))
 for scale in (0.8, 0.5, 0.0):
-    ok = top_rate(hover + scale * (u_ref - hover)) < -2 * args.lam
-    print(f"p1 with k* - hover scaled by {scale}: {ok.double().mean().item():.4f}")
+    print(f"p1 with k* - hover scaled by {scale}: {figures(hover + scale * (u_ref - hover))['p1']:.4f}")
