@@ -2,7 +2,11 @@
 
 It owns the run's state (``LoopState``), the reference stream, the disturbance set and the
 controller, checks the model's domain after every step and records traces. The server and the
-CLI only call ``step``, ``run``, ``reset``, ``set_ude``, ``set_model`` and ``snapshot``.
+CLI only call ``step``, ``run``, ``reset``, ``set_ude``, ``set_model``, ``set_plant`` and
+``snapshot``.
+
+Compiled steps are shared: loops whose parameters differ only in the flown plant fly one step
+(the plant is the step's input, ``step.Body``), built once per process (``shared_step``).
 """
 
 from __future__ import annotations
@@ -15,10 +19,10 @@ import torch
 from sim_core import dynamics, ude
 from sim_core.ccm.model import CCMModel
 from sim_core.disturbance import DisturbanceSet
-from sim_core.params import SimParams
+from sim_core.params import PlantParams, SimParams
 from sim_core.reference import ReferenceMode, ReferenceStream
 from sim_core.state import N_STATE
-from sim_core.step import Stepper, StepOut
+from sim_core.step import Body, Stepper, StepOut, body
 
 
 @dataclass
@@ -65,7 +69,8 @@ class ClosedLoop:
     """B closed-loop scenarios on one reference trajectory.
 
     x0: (B, 18) or (18,) initial state; default is the reference's initial state.
-    compile: run the step through ``torch.compile`` (faster per step, ~30 s to build once).
+    compile: run the step through ``torch.compile`` (faster per step, ~30 s to build once per
+    process and structure, ``shared_step``).
     """
 
     def __init__(
@@ -83,15 +88,15 @@ class ClosedLoop:
         self.params = params
         self.compiled = compile
         self.model: CCMModel | None = None
-        self.stepper = Stepper(params, integrate_reference=reference_mode == "rk4")
-        self._core = _compiled(self.stepper) if compile else self.stepper
+        self.stepper, self._core = shared_step(params, integrate_reference=reference_mode == "rk4", compile=compile)
         self.set_model(model)
         self.trajectory = trajectory
         self.reference_mode = reference_mode
         self.seed = seed
         self.batch = batch
         self.ude_enabled = params.ude.enabled
-        self.plant = self.stepper.plant  # the flown bodies' PhysicalParams (``SimParams.plant``)
+        self.plant = params.plant_physical()  # the flown bodies' PhysicalParams (``SimParams.plant``)
+        self.body: Body = body(self.plant)  # the same numbers, as the step takes them
         self.disturbances = DisturbanceSet(params.disturbance, self.plant, params.plant_drag(), seed=seed)
         self.last_record: StepRecord | None = None
         self._gate_cache: dict[tuple, torch.Tensor] = {}
@@ -151,6 +156,15 @@ class ClosedLoop:
                 for dst, src in zip(getattr(self.model, name).parameters(), getattr(model, name).parameters()):
                     dst.copy_(src)
 
+    def set_plant(self, plant: PlantParams | None) -> None:
+        """Fly the plant ``plant`` (overrides of the model; None: the model itself) from the next
+        step. Nothing is rebuilt: the step takes the plant as its input. The run's state stays;
+        a caller that changes the plant mid-flight should check it (``check_initial_state``)."""
+        self.params = self.params.model_copy(update={"plant": plant})
+        self.plant = self.params.plant_physical()
+        self.body = body(self.plant)
+        self.disturbances.physical, self.disturbances.drag = self.plant, self.params.plant_drag()
+
     def set_ude(self, enabled: bool) -> None:
         self.ude_enabled = bool(enabled)
 
@@ -173,7 +187,7 @@ class ClosedLoop:
             # the integral form's constant: delta_hat_T starts at 0, not at lambda_T p(0)
             est = ude.UDEState(est.delta_hat, ude.momentum(s.x, p.physical), est.delta_T_hat)
         out: StepOut = self._core(
-            self.model.feedback, s.alive, s.x, s.q, s.w, s.R_hist, est.delta_hat, est.integral, est.delta_T_hat,
+            self.model.feedback, self.body, s.alive, s.x, s.q, s.w, s.R_hist, est.delta_hat, est.integral, est.delta_T_hat,
             x_ref, self.reference.stage_feedforward(s.i), delta, self._gates(s.i),
         )
         if out.x_ref_next is not None:
@@ -263,6 +277,26 @@ class ClosedLoop:
         return tr
 
 
+# Compiled steps by structure (the parameters less the plant, and whether x* is integrated),
+# shared by every loop of the process; a handful of structures at most in practice.
+_SHARED: dict[tuple[str, bool], tuple[Stepper, object]] = {}
+SHARED_STEPS_MAX = 16
+
+
+def shared_step(params: SimParams, *, integrate_reference: bool, compile: bool) -> tuple[Stepper, object]:
+    """(stepper, the callable that steps): a new eager stepper, or the process's compiled one for
+    params' structure, built on its first call (``torch.compile`` is lazy)."""
+    if not compile:
+        return (st := Stepper(params, integrate_reference=integrate_reference)), st
+    key = (params.model_dump_json(exclude={"plant"}), integrate_reference)
+    if key not in _SHARED:
+        if len(_SHARED) >= SHARED_STEPS_MAX:
+            _SHARED.pop(next(iter(_SHARED)))  # the oldest; a loop that flies it keeps its own reference
+        st = Stepper(params.model_copy(update={"plant": None}), integrate_reference=integrate_reference)
+        _SHARED[key] = (st, _compiled(st))
+    return _SHARED[key]
+
+
 def _compiled(fn):
     """``torch.compile`` for one scenario's step, where per-call overhead is most of the cost.
 
@@ -273,9 +307,9 @@ def _compiled(fn):
     themselves take ~20 us).
 
     Dynamo keeps its compiled graphs per code object, so a graph built for one stepper would
-    serve every other stepper's ``__call__`` of the same shapes: a second loop with another
-    preset, plant or network precision in the same process would silently fly the first's
-    constants. Each stepper gets its own copy of the code object, hence its own cache.
+    serve every other stepper's ``__call__`` of the same shapes: a second stepper with another
+    preset or network precision in the same process would silently fly the first's constants.
+    Each stepper gets its own copy of the code object, hence its own cache.
     """
     options = {"cpp_wrapper": True, "guard_filter_fn": _keep_guards}
     call = type(fn).__call__

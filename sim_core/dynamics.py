@@ -11,6 +11,9 @@ from sim_core.params import PhysicalParams
 from sim_core.state import N_DRONES, cable_proj, cable_vel, payload_pos, payload_vel, per_drone
 
 
+_E3 = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+
+
 def solve3(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Solve A y = b for 3x3 systems by Cramer's rule: A (..., 3, 3), b (..., 3) -> (..., 3).
 
@@ -130,8 +133,9 @@ def xdot(x: torch.Tensor, zeta: torch.Tensor, delta: torch.Tensor, p: PhysicalPa
     ldot2 = (v * v).sum(-1) + zd * zd  # |dl_j/dt|^2, (B, 3)
     n = lvec / l2
     F = per_drone(zeta + delta[:, 3:])  # weight already cancelled by f_L = -m g_I + df_L
-    F_p = delta[:, :3].clone()
-    F_p[:, 2] -= p.m_p * p.g
+    # the payload's weight by a product with e3, not an indexed write: the step stays functional
+    # (torch.export / AOTInductor refuse in-place writes into views)
+    F_p = delta[:, :3] - (m_p1 * p.g) * _E3.to(delta)
     A = (lvec @ n.transpose(-1, -2)) / m_p2 + (l2 / m_q2) * torch.eye(3, dtype=x.dtype, device=x.device)
     b = ldot2 + (lvec * F).sum(-1) / m_q1 - (lvec @ F_p.unsqueeze(-1)).squeeze(-1) / m_p1
     T = solve3(A, b).unsqueeze(-1)  # (B, 3, 1)

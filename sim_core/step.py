@@ -20,6 +20,10 @@ parameters; the controller, the reference, the thrust and torque laws and the UD
 model's, as a real controller would. ``zeta_applied`` is the applied force as the controller
 sees it (the thrust it commands with the model's weight compensation).
 
+The plant enters the step as tensors (``Body``), not as constants: a compiled step bakes the
+model's numbers into its graph, and takes the plant's as inputs, so one compiled step flies
+every plant (a reset to a heavier payload builds nothing).
+
 The reference's own RK4 step (x*_i -> x*_{i+1}, ``reference.reference_step``, staged as
 ``ReferenceParams.feedforward_staging`` says) runs here too, so that a compiled loop pays one
 call per step, not two.
@@ -34,7 +38,7 @@ import torch
 from sim_core import attitude as att
 from sim_core import dynamics, ude
 from sim_core.integrate import rk4
-from sim_core.params import SimParams
+from sim_core.params import PhysicalParams, SimParams
 from sim_core.reference import reference_step
 from sim_core.state import per_drone
 
@@ -62,6 +66,36 @@ class StepOut(NamedTuple):
     x_ref_next: torch.Tensor | None  # (18,) x*_{i+1}; None when the stepper does not integrate x*
 
 
+class Body(NamedTuple):
+    """The flown rigid bodies' numbers, as the step's tensor inputs (float64). Each mass and the
+    cable length is () for one plant, or (B,) where every scenario flies its own
+    (``dynamics.per_row``); ``mg`` is then (B, 1, 3)."""
+
+    m_p: torch.Tensor  # payload mass
+    m_q: torch.Tensor  # each drone's mass
+    l: torch.Tensor  # cable length
+    g: torch.Tensor  # ()
+    mg: torch.Tensor  # (3,) m_j g_I, the drones' weight
+    J: torch.Tensor  # (3, 3) drone inertia
+    J_inv: torch.Tensor  # (3, 3)
+
+
+def body(p: PhysicalParams) -> Body:
+    """The step's ``Body`` for one plant."""
+    f = lambda v: torch.tensor(v, dtype=torch.float64)  # noqa: E731
+    J = torch.diag(f(p.J))
+    return Body(f(p.m_p), f(p.m_q), f(p.l), f(p.g), f([0.0, 0.0, -p.m_q * p.g]), J, torch.linalg.inv(J))
+
+
+def row_body(p: PhysicalParams, m_p: torch.Tensor, m_q: torch.Tensor, l: torch.Tensor) -> Body:
+    """A ``Body`` with one payload mass, drone mass and cable length per scenario ((B,) each);
+    gravity and inertia are p's."""
+    one = body(p)
+    mg = torch.zeros(len(m_q), 1, 3, dtype=torch.float64)
+    mg[..., 2] = -m_q.view(-1, 1) * p.g
+    return one._replace(m_p=m_p.to(torch.float64), m_q=m_q.to(torch.float64), l=l.to(torch.float64), mg=mg)
+
+
 class Stepper:
     """The step arithmetic for one ``SimParams``; ``feedback(x, x_ref, error)`` is the
     controller's saturated feedback (B, 9). ``integrate_reference``: also return x*_{i+1} by
@@ -74,19 +108,11 @@ class Stepper:
         self._ref_step = reference_step(params.physical, params.dt, staging) if integrate_reference else None
         P = params.physical
         # the controller side (torque law, thrust, UDE) uses the model's J and m_q; the rigid
-        # bodies integrate with the plant's (the same objects when there are no overrides)
-        self.plant = Pp = params.plant_physical()
+        # bodies integrate with the plant's, which come in as ``Body``
         self.J = torch.diag(torch.tensor(P.J, dtype=torch.float64))
         self.mg = torch.tensor([0.0, 0.0, -P.m_q * P.g], dtype=torch.float64)  # m_j g_I
-        if Pp is P:
-            self.J_plant, self.mg_plant = self.J, self.mg
-        else:
-            self.J_plant = torch.diag(torch.tensor(Pp.J, dtype=torch.float64))
-            self.mg_plant = torch.tensor([0.0, 0.0, -Pp.m_q * Pp.g], dtype=torch.float64)
-        self.J_plant_inv = torch.linalg.inv(self.J_plant)
-        self._mass_mismatch = Pp.m_q != P.m_q or Pp.g != P.g
 
-    def __call__(self, feedback: Controller, alive, x, q, w, R_hist, dh, integ, dT, x_ref, k_stages, delta, gates) -> StepOut:
+    def __call__(self, feedback: Controller, plant: Body, alive, x, q, w, R_hist, dh, integ, dT, x_ref, k_stages, delta, gates) -> StepOut:
         p, P, dt = self.p, self.p.physical, self.p.dt
         x_ref_next = None if self._ref_step is None else self._ref_step(x_ref.unsqueeze(0), k_stages)[0]
         x_ref, k_ref = x_ref.expand_as(x), k_stages[0].expand(x.shape[0], -1)
@@ -94,9 +120,9 @@ class Stepper:
         lvec = dynamics.cable_vectors(x, P)
         comp = ude.compensation(est, lvec, P, p.ude) * gates[0]
         if p.attitude.staging == "per-stage":
-            x_new, q_new, w_new, R_d, k1, zeta_nn, zeta_c, applied = self._per_stage(feedback, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates)
+            x_new, q_new, w_new, R_d, k1, zeta_nn, zeta_c, applied = self._per_stage(feedback, plant, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates)
         else:
-            x_new, q_new, w_new, R_d, k1, zeta_nn, zeta_c, applied = self._zoh(feedback, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates)
+            x_new, q_new, w_new, R_d, k1, zeta_nn, zeta_c, applied = self._zoh(feedback, plant, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates)
         upd = ude.update(est, x, k1, applied, P, p.ude, dt)
         on = gates[1] > 0
         est = ude.UDEState(
@@ -107,7 +133,7 @@ class Stepper:
         dT_true, dperp_true = ude.effective_disturbance(delta, lvec, P.l)
         perp_hat = ude.perp_estimates(est, lvec, P.l)
         finite = torch.isfinite(q_new).flatten(1).all(-1) & torch.isfinite(w_new).flatten(1).all(-1)
-        ok = alive & dynamics.in_domain(x_new, self.plant) & finite
+        ok = alive & dynamics.in_domain(x_new, plant) & finite
         k1, k2, k3 = ok.view(-1, 1), ok.view(-1, 1, 1), ok.view(-1, 1, 1, 1, 1)
         return StepOut(
             ok,
@@ -131,33 +157,30 @@ class Stepper:
         w_d, wdot_d = att.rates_from_history(R_d, R_hist[:, 0], R_hist[:, 1], self.p.dt, gates[2:], skew)
         return R_d, f, w_d, wdot_d
 
-    def _applied(self, R, f):
+    def _applied(self, R, f, plant: Body):
         """zeta_j = R_j e3 f_j + m_j g_I from the drones' rotations R (B, 3, 3, 3) and thrusts f
         (B, 3): (plant's (B, 9), model's (B, 9)). The plant feels its own weight; the UDE
         knows the thrust and assumes the model's weight."""
         lift = R[..., :, 2] * f.unsqueeze(-1)
-        model = (lift + self.mg).flatten(1)
-        return ((lift + self.mg_plant).flatten(1) if self._mass_mismatch else model), model
+        return (lift + plant.mg).flatten(1), (lift + self.mg).flatten(1)
 
-    def _plant_force(self, zeta_c):
+    def _plant_force(self, zeta_c, plant: Body):
         """The commanded force (B, 9) as the plant feels it without an attitude loop: the drone
-        lifts -m_j g_I + zeta_c with the model's m_j, and weighs the plant's."""
-        if not self._mass_mismatch:
-            return zeta_c
-        # mg_plant is (3,), or (B, 1, 3) where every scenario flies its own drone mass
-        return zeta_c + (self.mg_plant - self.mg).expand(*zeta_c.shape[:-1], 3, 3).flatten(-2)
+        lifts -m_j g_I + zeta_c with the model's m_j, and weighs the plant's (a sum of zeros
+        when the two agree)."""
+        return zeta_c + (plant.mg - self.mg).expand(*zeta_c.shape[:-1], 3, 3).flatten(-2)
 
     def _torque(self, R, w, R_d, w_d, wdot_d):
         a = self.p.attitude
         return att.agas_torque(R, w, R_d, w_d, wdot_d, self.J, a.b_r, a.b_omega)
 
-    def _zoh(self, feedback, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates):
+    def _zoh(self, feedback, P: Body, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates):
         p, dt = self.p, self.p.dt
-        P, a = self.plant, p.attitude
+        a = p.attitude
         zeta_nn = feedback(x, x_ref, None) + k_ref
         zeta_c = zeta_nn + comp
         if not a.enabled:
-            zeta_p = self._plant_force(zeta_c)
+            zeta_p = self._plant_force(zeta_c, P)
             k1 = dynamics.xdot(x, zeta_p, delta, P)
             x_new = rk4(x, dt, lambda y, c: dynamics.xdot(y, zeta_p, delta, P), k1)
             return x_new, q, w, R_hist[:, 0], k1, zeta_nn, zeta_c, zeta_c
@@ -168,13 +191,13 @@ class Stepper:
         def deriv(y):
             xs, qs, ws = y
             R = att.quat_to_rot(qs)
-            applied, applied_model = self._applied(R, f)
+            applied, applied_model = self._applied(R, f, P)
             if not first_applied:
                 first_applied.append(applied_model)
             return (
                 dynamics.xdot(xs, applied, delta, P),
                 att.quat_deriv(qs, ws, a.quat_norm_gain),
-                att.rate_deriv(ws, self._torque(R, ws, R_d, w_d, wdot_d), self.J_plant, self.J_plant_inv),
+                att.rate_deriv(ws, self._torque(R, ws, R_d, w_d, wdot_d), P.J, P.J_inv),
             )
 
         y0 = (x, q, w)
@@ -185,9 +208,9 @@ class Stepper:
         x_new, q_new, w_new = (y + dt * (b1 + 2 * b2 + 2 * b3 + b4) / 6 for y, b1, b2, b3, b4 in zip(y0, k1, k2, k3, k4))
         return x_new, q_new, w_new, R_d, k1[0], zeta_nn, zeta_c, first_applied[0]
 
-    def _per_stage(self, feedback, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates):
+    def _per_stage(self, feedback, P: Body, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates):
         p, dt = self.p, self.p.dt
-        P, a = self.plant, p.attitude
+        a = p.attitude
         e = x - x_ref
         first: dict = {}
 
@@ -202,12 +225,12 @@ class Stepper:
                 # the authors' rotation update: torque at the step's start, then RK4 of the rate
                 # with that torque and of the quaternion with the old rate
                 tau = self._torque(att.quat_to_rot(q), w, R_d, w_d, wdot_d)
-                w_new = rk4(w, dt, lambda v, c: att.rate_deriv(v, tau, self.J_plant, self.J_plant_inv))
+                w_new = rk4(w, dt, lambda v, c: att.rate_deriv(v, tau, P.J, P.J_inv))
                 q_new = rk4(q, dt, lambda v, c: att.quat_deriv(v, w, a.quat_norm_gain))
-                applied, applied_model = self._applied(att.quat_to_rot(q_new), f)
+                applied, applied_model = self._applied(att.quat_to_rot(q_new), f, P)
             else:
                 R_d, q_new, w_new = R_hist[:, 0], q, w
-                applied, applied_model = self._plant_force(zeta_c), zeta_c
+                applied, applied_model = self._plant_force(zeta_c, P), zeta_c
             if not first:
                 first.update(q=q_new, w=w_new, R_d=R_d, zeta_nn=zeta_nn, zeta_c=zeta_c, applied=applied_model)
             return dynamics.xdot(xs, applied, delta, P)

@@ -69,6 +69,7 @@ class RowPlant:
 
 def _loop_class():
     from sim_core.closed_loop import ClosedLoop, domain_reason
+    from sim_core.step import row_body
 
     class CampaignLoop(ClosedLoop):
         """A ``ClosedLoop`` that can fly a ``RowPlant``: the reasons name each row's own cable."""
@@ -85,10 +86,7 @@ def _loop_class():
 
         def fly_plant(self, rp: RowPlant) -> None:
             """Integrate the rigid bodies with rp instead of the model."""
-            st = self.stepper
-            mg = torch.zeros(len(rp.m_q), 1, 3, dtype=torch.float64)
-            mg[..., 2] = -rp.m_q.view(-1, 1) * rp.g
-            st.plant, st.mg_plant, st._mass_mismatch = rp, mg, True
+            self.body = row_body(rp.nominal, rp.m_p, rp.m_q, rp.l)
             self.row_plant = rp
 
     return CampaignLoop
