@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Iterator, Sequence
+from typing import TYPE_CHECKING, Iterator, Literal, Sequence
 
 import torch
 
 from sim_core.closed_loop import ClosedLoop
 from sim_core.disturbance import Disturbance
+from sim_core.params import PlantParams
 from sim_core.recording import Command, RecordedCheckpoint, Recording, code_version
 from sim_core.scenario import (
     MAX_DURATION_S,
@@ -42,12 +43,14 @@ _code_version = functools.cache(code_version)  # a git call; the code does not c
 @dataclass
 class RunPlan:
     """A new run, prepared outside the sim thread: checkpoints loaded, a new loop built when the
-    preset, plant or reference differs from the flown one. ``Runner.start_run`` starts it."""
+    preset or reference differs from the flown one (another plant is the same loop's input).
+    ``Runner.start_run`` starts it."""
 
     trajectory: str | None = None  # None: the current one
     seed: int | None = None
     x0: torch.Tensor | None = None  # (18,); None: the reference's start
     loop: ClosedLoop | None = None  # None: the current loop, reset
+    plant: PlantParams | None | Literal["keep"] = "keep"  # the current loop's new plant (None: the model)
     ude: bool | None = None  # None: as it is
     noise: bool = True  # the preset's noise
     checkpoint: str | None = None  # key in ctx of the controller to start with; None: the flown one

@@ -344,23 +344,12 @@ class Runner:
     ) -> None:
         """Start over at t = 0, unpaused, with the added disturbances cleared, the preset's noise
         on and fresh traces; trajectory, seed, x0 and plant (None: the model itself) replace the
-        current ones. Another plant needs a loop of its own, built here (a compiled one builds
-        its step, seconds from inductor's cache) while the run flies on; it ends the twin.
-        ValueError (nothing changed) for a start outside the plant's domain."""
+        current ones. Another plant builds nothing (the step takes it as its input); a twin
+        starts over with the main run, on its plant. ValueError (nothing changed) for a start
+        outside the plant's domain."""
         x = None if x0 is None else torch.tensor(x0, dtype=torch.float64)
-        loop = None
-        if plant != "keep" and plant != self._loop.params.plant:
-            cur = self._loop
-            loop = build_loop(
-                cur.params.model_copy(update={"plant": plant}),
-                cur.model,
-                trajectory=trajectory or cur.trajectory,
-                x0=x,
-                seed=cur.seed if seed is None else seed,
-                reference_mode=cur.reference_mode,
-                compile=cur.compiled,
-            )
-        self.start_run(RunPlan(trajectory=trajectory, seed=seed, x0=x, loop=loop))
+        keep = plant == "keep" or plant == self._loop.params.plant
+        self.start_run(RunPlan(trajectory=trajectory, seed=seed, x0=x, plant="keep" if keep else plant))
 
     def start_run(self, plan: RunPlan) -> None:
         """Start the run ``plan`` describes at the next step boundary (a scenario's events then
@@ -404,7 +393,14 @@ class Runner:
         and return its record."""
         old = self._loop
         loop = plan.loop or old
-        loop.reset(trajectory=plan.trajectory, seed=plan.seed, x0=plan.x0)  # ValueError: nothing changed
+        was = loop.params.plant
+        if plan.plant != "keep":
+            loop.set_plant(plan.plant)
+        try:
+            loop.reset(trajectory=plan.trajectory, seed=plan.seed, x0=plan.x0)  # ValueError: nothing changed
+        except ValueError:
+            loop.set_plant(was)
+            raise
         ude = old.ude_enabled if plan.ude is None else plan.ude
         # a fresh set: its item ids (which seed the turbulence streams) count from 1, as a headless run's
         d = loop.disturbances
@@ -510,7 +506,6 @@ class Runner:
             variant["checkpoint"] = info.name
         if attitude is not None:
             variant["attitude"] = attitude
-        # built here, in the caller's thread: a compiled attitude variant builds its own step
         prepared = prepare(self._loop, model=model, attitude=attitude)
         traces = self._ring()
 
@@ -717,11 +712,11 @@ class Runner:
 def build_loop(
     params: SimParams, model: CCMModel, *, trajectory: str, x0: torch.Tensor | None, seed: int, reference_mode: str, compile: bool
 ) -> ClosedLoop:
-    """A loop for a new run, built outside the sim thread; a compiled one builds its step now (a
-    first step, then back to t = 0), not in a real-time period. ValueError for a start outside
-    the plant's domain."""
+    """A loop for a new run, built outside the sim thread; a compiled one builds its step now
+    unless the process has it (a first step, then back to t = 0), not in a real-time period.
+    ValueError for a start outside the plant's domain."""
     loop = ClosedLoop(params, model, trajectory=trajectory, x0=x0, seed=seed, reference_mode=reference_mode, compile=compile)
-    if compile:
+    if compile and not loop.step_built:
         loop.step()
         loop.reset(x0=x0)
     return loop

@@ -17,7 +17,9 @@ from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, TypeAdapt
 
 from sim_core import assets
 from sim_core.ccm.checkpoint import CheckpointError
+from sim_core.closed_loop import check_initial_state
 from sim_core.params import preset, with_plant
+from sim_core.reference import ReferenceStream
 from sim_core.recording import FORMAT, Recording
 from sim_core.scenario import Scenario, ScenarioError, SwapCheckpoint, initial_state, load_scenario
 
@@ -86,7 +88,8 @@ def parse(body: bytes) -> Scenario | ShippedName | Recording:
 
 def plan(doc: Scenario | ShippedName | Recording, runner: Runner, models_dir: Path) -> RunPlan:
     """The run that flies ``doc`` on ``runner``: its checkpoints loaded, its loop built when the
-    preset, plant or reference is not the flown one. PlanError names what is wrong."""
+    preset or reference is not the flown one (another plant is the flown loop's input). PlanError
+    names what is wrong."""
     if isinstance(doc, ShippedName):
         table = shipped()
         if doc.name not in table:
@@ -147,7 +150,15 @@ def _plan(sc: Scenario, runner: Runner, models_dir: Path, named, *, pinned: Reco
     out.ude = params.ude.enabled if sc.ude is None else sc.ude
     out.x0 = initial_state(sc, params)
     cur = runner.loop
-    if params != cur.params or sc.reference != cur.reference_mode:
+    if sc.reference == cur.reference_mode and params.model_copy(update={"plant": None}) == cur.params.model_copy(update={"plant": None}):
+        if params.plant != cur.params.plant:  # the flown loop on another plant: its step's input
+            start = out.x0 if out.x0 is not None else ReferenceStream(sc.trajectory, params.physical, params.dt, mode=sc.reference).at(0)[0]
+            try:
+                check_initial_state(start.unsqueeze(0), params)
+            except ValueError as e:
+                raise PlanError(str(e), loc=("initial",) if sc.initial is not None else ("plant",)) from None
+            out.plant = params.plant
+    else:
         try:
             out.loop = build_loop(
                 params, out.ctx.models[out.checkpoint], trajectory=sc.trajectory, x0=out.x0, seed=sc.seed,

@@ -35,6 +35,7 @@ from sim_core.ccm.model import CCMModel
 from sim_core.closed_loop import ClosedLoop
 from sim_core.params import preset as make_preset
 from sim_core.traces import Traces
+from sim_core.twin import prepare
 
 from server import checkpoints as ckpt
 from server.monitor import EVALUATOR_NICE, LiveMonitor, Watched
@@ -87,11 +88,15 @@ def build_runner(
 
 
 def _compiled_loop(params, model, trajectory: str, warnings: list[str]) -> ClosedLoop | None:
-    """A loop whose compiled step is built now; None (and a warning) if the build fails."""
+    """A loop whose compiled step is built now, with the step of its attitude variant (the twin's
+    one structural choice: a twin with the attitude loop switched then forks without a build, and
+    every other variant, a plant or a controller's weights, is the same step's input); None (and
+    a warning) if the build fails."""
     try:
         loop = ClosedLoop(params, model, trajectory=trajectory, compile=True)
         loop.step()
         loop.reset()
+        prepare(loop, attitude=not params.attitude.enabled).step()
         return loop
     except Exception as e:  # noqa: BLE001 - any build failure: fly the eager step instead
         first = (str(e).strip().splitlines() or [type(e).__name__])[0][:200]

@@ -88,6 +88,7 @@ class ClosedLoop:
         self.params = params
         self.compiled = compile
         self.model: CCMModel | None = None
+        self._step_key = step_key(params, integrate_reference=reference_mode == "rk4")
         self.stepper, self._core = shared_step(params, integrate_reference=reference_mode == "rk4", compile=compile)
         self.set_model(model)
         self.trajectory = trajectory
@@ -165,6 +166,12 @@ class ClosedLoop:
         self.body = body(self.plant)
         self.disturbances.physical, self.disturbances.drag = self.plant, self.params.plant_drag()
 
+    @property
+    def step_built(self) -> bool:
+        """Whether a step now costs a step: eager, or compiled for this structure and batch in
+        this process already (the first call of a compiled step builds it, seconds to minutes)."""
+        return not self.compiled or (self._step_key, self.batch) in _BUILT
+
     def set_ude(self, enabled: bool) -> None:
         self.ude_enabled = bool(enabled)
 
@@ -190,6 +197,8 @@ class ClosedLoop:
             self.model.feedback, self.body, s.alive, s.x, s.q, s.w, s.R_hist, est.delta_hat, est.integral, est.delta_T_hat,
             x_ref, self.reference.stage_feedforward(s.i), delta, self._gates(s.i),
         )
+        if self.compiled:
+            _BUILT.add((self._step_key, self.batch))
         if out.x_ref_next is not None:
             self.reference.push(s.i + 1, out.x_ref_next)
         rec = StepRecord(
@@ -280,7 +289,13 @@ class ClosedLoop:
 # Compiled steps by structure (the parameters less the plant, and whether x* is integrated),
 # shared by every loop of the process; a handful of structures at most in practice.
 _SHARED: dict[tuple[str, bool], tuple[Stepper, object]] = {}
+_BUILT: set[tuple[tuple[str, bool], int]] = set()  # (structure, batch) whose graph a step has built
 SHARED_STEPS_MAX = 16
+
+
+def step_key(params: SimParams, *, integrate_reference: bool) -> tuple[str, bool]:
+    """What a compiled step bakes in: the parameters less the plant, and whether x* is integrated."""
+    return params.model_dump_json(exclude={"plant"}), integrate_reference
 
 
 def shared_step(params: SimParams, *, integrate_reference: bool, compile: bool) -> tuple[Stepper, object]:
@@ -288,10 +303,12 @@ def shared_step(params: SimParams, *, integrate_reference: bool, compile: bool) 
     params' structure, built on its first call (``torch.compile`` is lazy)."""
     if not compile:
         return (st := Stepper(params, integrate_reference=integrate_reference)), st
-    key = (params.model_dump_json(exclude={"plant"}), integrate_reference)
+    key = step_key(params, integrate_reference=integrate_reference)
     if key not in _SHARED:
         if len(_SHARED) >= SHARED_STEPS_MAX:
-            _SHARED.pop(next(iter(_SHARED)))  # the oldest; a loop that flies it keeps its own reference
+            old = next(iter(_SHARED))  # the oldest; a loop that flies it keeps its own reference
+            _SHARED.pop(old)
+            _BUILT.difference_update({b for b in _BUILT if b[0] == old})
         st = Stepper(params.model_copy(update={"plant": None}), integrate_reference=integrate_reference)
         _SHARED[key] = (st, _compiled(st))
     return _SHARED[key]

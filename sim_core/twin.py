@@ -50,28 +50,22 @@ def prepare(main: ClosedLoop, *, model: CCMModel | None = None, attitude: bool |
     attitude (the attitude loop on/off), without touching main's state, so it may be built
     outside the thread that steps main. ``fork`` then gives it main's state.
 
-    The twin shares main's step (compiled or eager) when the parameters are the same, so a
-    compiled main loop forks without a build. Another attitude setting needs its own step: a
-    compiled one builds here (seconds from inductor's cache, ~35 s the first time).
+    A compiled twin flies the process's compiled step for its structure (``shared_step``): main's
+    own, or for another attitude setting the one built for it, on its first step if no loop built
+    it before (``ClosedLoop.step_built`` tells; a service builds its variants ahead).
     """
     params = main.params
     if attitude is not None and attitude != params.attitude.enabled:
         params = params.model_copy(update={"attitude": params.attitude.model_copy(update={"enabled": attitude})})
-    own_step = params is not main.params and main.compiled
-    twin = ClosedLoop(
+    return ClosedLoop(
         params,
         model if model is not None else main.model,
         trajectory=main.trajectory,
         batch=main.batch,
         seed=main.seed,
         reference_mode=main.reference_mode,
-        compile=own_step,
+        compile=main.compiled,
     )
-    if params is main.params:
-        twin.stepper, twin._core, twin.compiled = main.stepper, main._core, main.compiled
-    elif own_step:
-        twin.step()  # the build happens now, not in a real-time period; fork overwrites the state
-    return twin
 
 
 def fork(
@@ -132,7 +126,9 @@ class Lockstep:
         return rm, rt
 
     def resync(self) -> None:
-        """After a reset of main: the twin starts over from main's new state, variant kept."""
+        """After a reset of main: the twin starts over from main's new state and plant, variant kept."""
+        if self.twin.params.plant != self.main.params.plant:
+            self.twin.set_plant(self.main.params.plant)
         copy_state(self.main, self.twin)
 
 
