@@ -31,7 +31,7 @@ from server import checkpoints as ckpt
 from server import export, scenarios
 from server.campaign_jobs import Campaigns
 from server.encode import TraceBodies
-from server.runner import Conflict, LoopNotRunning, Published, Runner, RunStatus
+from server.runner import Building, Conflict, LoopNotRunning, Published, Runner, RunStatus
 from server.schemas import (
     ActiveDisturbance,
     Attitudes,
@@ -80,6 +80,13 @@ _CHECKPOINT_BODY = {
         },
     },
 }
+_BUILDING = (
+    "accepted: the run needs a compiled step this service has not built (a preset or reference other than the"
+    " served one). The run pauses while it builds (seconds from the compile cache, about a minute cold) and"
+    " starts when it is ready; GET /state's build says what is building and when it is done. Plants,"
+    " checkpoints, UDE and attitude switches of the served preset never build"
+)
+
 # POST /scenario reads its body itself (strict JSON, three forms): its schema, and the models the
 # schema refers to, go into the published components.
 _SCENARIO_SCHEMA = scenarios.BODY.json_schema(ref_template="#/components/schemas/{model}")
@@ -178,11 +185,12 @@ def create_app(runner: Runner, *, models_dir: Path, campaigns: Campaigns | None 
         command(runner.resume)
         return runner.latest.status
 
-    @app.post("/reset", response_model=RunStatus)
+    @app.post("/reset", response_model=RunStatus, responses={409: {"model": Error, "description": "a build is running: the run starts when it is done"}})
     def reset(req: ResetRequest | None = None) -> RunStatus:
         """Start over at t = 0, a new run and a new recording. An x0 outside the plant's domain,
         or with the cables in one plane (the force allocation is singular there), is refused with
-        422 and the run is left alone. Another plant builds a loop of its own and ends the twin."""
+        422 and the run is left alone. Another plant builds nothing (it is the flown step's input);
+        a twin starts over with the main run, on the new plant. 409 while a build runs."""
         req = req or ResetRequest()
         plant = "keep" if req.plant is None else req.plant.params()
         loc = ("body", "x0") if req.x0 is not None or req.plant is None else ("body", "plant")
@@ -256,11 +264,12 @@ def create_app(runner: Runner, *, models_dir: Path, campaigns: Campaigns | None 
         responses={
             400: {"model": Error, "description": "a checkpoint name that resolves outside models/, or a body that is not parsable"},
             404: {"model": Error, "description": "no such checkpoint in models/"},
-            409: {"model": Error, "description": "the run left its domain or failed: reset first"},
+            202: {"model": Building, "description": _BUILDING},
+            409: {"model": Error, "description": "the run left its domain or failed (reset first), or a build is already running"},
             422: {**_INVALID, "description": "an empty variant, an unknown field, a file that is no checkpoint"},
         },
     )
-    def fork_twin(req: TwinRequest) -> TwinResponse:
+    def fork_twin(req: TwinRequest) -> TwinResponse | JSONResponse:
         """Fork a twin from the running system at the next step: the exact state, estimator,
         attitudes, reference and noise stream, flown with the variant's changes. Both then fly
         in lockstep on the same pushes, winds and noise draws; reset, pause and speed act on
@@ -272,6 +281,8 @@ def create_app(runner: Runner, *, models_dir: Path, campaigns: Campaigns | None 
         twin = command(
             runner.fork_twin, model=model, info=info, ude_enabled=v.ude_enabled, attitude=v.attitude, loc=("body", "variant")
         )
+        if isinstance(twin, Building):
+            return JSONResponse(twin.model_dump(), status_code=202)
         return TwinResponse(twin=twin)
 
     @app.delete("/twin", response_model=TwinEnded)
@@ -338,18 +349,22 @@ def create_app(runner: Runner, *, models_dir: Path, campaigns: Campaigns | None 
         response_model=RunStatus,
         openapi_extra={"requestBody": _SCENARIO_REQUEST},
         responses={
+            202: {"model": Building, "description": _BUILDING},
             404: {"model": Error, "description": "a shipped name or a checkpoint the service does not have (for a recording: with the sha256 it needs)"},
+            409: {"model": Error, "description": "a build is already running: GET /state's build says when it is done"},
             413: {"model": Error, "description": "over the size limit"},
             415: {"model": Error, "description": "not JSON"},
             422: {**_INVALID, "description": "the document is wrong at the named field (past the duration, out of range, an unknown kind...)"},
         },
     )
-    async def fly_scenario(request: Request) -> RunStatus:
+    async def fly_scenario(request: Request) -> RunStatus | JSONResponse:
         """Reset and fly a scenario in real time: a scenario document (the format of
         ``scenarios/*.yaml``, as JSON), ``{"name": "<shipped name>"}``, or a recording (GET
         /recording?format=json). Its events apply at their steps in the sim thread; at the end of
         its duration the run pauses, and /state says so under ``scenario``. A preset, plant or
-        reference other than the flown one builds a loop of its own and ends the twin."""
+        reference other than the flown one flies a loop of its own and ends the twin; if this service
+        has no compiled step for it, 202: it is built first, the run paused meanwhile. A plant other than
+        the flown one is the flown step's input: nothing is built, and a twin starts over beside it."""
         if request.headers.get("content-type", "").split(";")[0].strip().lower() != "application/json":
             raise HTTPException(415, "send the scenario as application/json")
         body = await read_capped(request, _SCENARIO_BODY_MAX)
@@ -361,7 +376,9 @@ def create_app(runner: Runner, *, models_dir: Path, campaigns: Campaigns | None 
                 loc = tuple(err["loc"])
                 err["loc"] = ("body", *(loc[1:] if loc[:1] and loc[0] in scenarios.TAGS else loc))
             raise RequestValidationError(errors) from None
-        await run_in_threadpool(command, planning, runner.fly, doc, models_dir, loc=("body", "initial"))
+        building = await run_in_threadpool(command, planning, runner.fly, doc, models_dir, loc=("body", "initial"))
+        if isinstance(building, Building):
+            return JSONResponse(building.model_dump(), status_code=202)
         return runner.latest.status
 
     @app.get("/recording", response_class=Response, responses={**_RECORDING_RESPONSES, 503: _NOT_RUNNING})

@@ -201,8 +201,8 @@ def serve(*, compile: bool = True, **options) -> int:
         return 2
     if compile:
         print(
-            "slungsim: building the compiled step (about 35 s the first time, a few seconds from the cache;"
-            " --no-compile flies at once)",
+            "slungsim: building the compiled steps, with the attitude loop on and off (a minute or two the first"
+            " time, seconds from the cache; --no-compile flies at once)",
             flush=True,
         )
     try:

@@ -2,10 +2,14 @@
 
     python -m server.loadbench --clients 50 --duration 60
     python -m server.loadbench --mix mixed --clients 40 --duration 180 --twin checkpoint
+    python -m server.loadbench --mix churn --clients 40 --duration 180
 
 --mix mixed gives the clients roles: most poll; some push (forces and winds with durations,
 then clears), swap the checkpoint by name, toggle the UDE, or download the whole trace ring
-(JSON or CSV) every 5-15 s. --twin forks a twin before the load starts (another checkpoint,
+(JSON or CSV) every 5-15 s. --mix churn adds, in place of two pollers in twenty, clients that
+every few seconds fork a twin of a random variant (UDE off, attitude off, another checkpoint),
+end it, reset to a random plant (payload mass, drone mass, cable length) or start a shipped
+scenario; every such command must answer within 1 s. --twin forks a twin before the load starts (another checkpoint,
 or the UDE off) so that the loop steps two systems. --campaign FILE posts that Monte-Carlo
 campaign as the load starts (--campaign-scenarios N to change its N) and reports its wall time
 and the loop's missed deadlines while it flew. --scenario NAME flies that shipped scenario (its
@@ -51,6 +55,11 @@ SERVE_TRACE_SECONDS = 600.0  # serve --trace-seconds default (server.runner.TRAC
 POLL_KINDS = ("state", "traces")
 # out of every 20 clients of the mixed run
 MIX_ROLES = ("push",) * 2 + ("swap", "toggle") + ("download",) * 2 + ("poll",) * 14
+# the churn run: the mixed roles, two of the pollers churning twins, plants and scenarios
+CHURN_ROLES = MIX_ROLES[:-2] + ("churn",) * 2
+CHURN_EVERY_S = 3.0
+CHURN_KINDS = ("fork", "end_twin", "reset_plant", "scenario")
+CHURN_SCENARIOS = ("heavy_payload", "figure8_paper", "wind_ramp", "gust_payload_ude_off_then_on")
 
 
 class _Reply:
@@ -135,7 +144,7 @@ async def _mixed_client(
     rng = random.Random()
     async with _session(url) as c:
         timed = _timer(c, lat, errors)
-        every = {"push": 5.0, "swap": 15.0, "toggle": toggle_every, "download": 10.0}.get(role, 0.0)
+        every = {"push": 5.0, "swap": 15.0, "toggle": toggle_every, "download": 10.0, "churn": CHURN_EVERY_S}.get(role, 0.0)
         next_act = time.monotonic() + rng.uniform(0, every or 1.0)
         since, pushes = None, 0
         await asyncio.sleep(rng.uniform(0, interval))
@@ -170,8 +179,25 @@ async def _mixed_client(
                 elif role == "download":
                     fmt = rng.choice(["json", "csv"])
                     await timed(f"download_{fmt}", "GET", "/traces", params={"format": fmt})
+                elif role == "churn":
+                    await _churn(timed, rng, names)
                 next_act += every if role != "download" else rng.uniform(5.0, 15.0)
             await asyncio.sleep(interval * rng.uniform(0.5, 1.5))
+
+
+async def _churn(timed, rng: random.Random, names: list[str]) -> None:
+    """One structural change of the churn run, at random."""
+    kind = rng.choice(CHURN_KINDS)
+    if kind == "fork":
+        variant = rng.choice([{"ude_enabled": False}, {"attitude": False}, {"checkpoint": rng.choice(names)}])
+        await timed("fork", "POST", "/twin", json={"variant": variant})
+    elif kind == "end_twin":
+        await timed("end_twin", "DELETE", "/twin")
+    elif kind == "reset_plant":
+        physical = {"m_p": round(rng.uniform(1.0, 2.0), 3), "m_q": round(rng.uniform(1.3, 1.8), 3), "l": round(rng.uniform(0.9, 1.1), 3)}
+        await timed("reset_plant", "POST", "/reset", json={"plant": {"physical": physical}})
+    else:
+        await timed("scenario", "POST", "/scenario", json={"name": rng.choice(CHURN_SCENARIOS)})
 
 
 def _client_runs(url: str, part: dict, lat: dict, errors: list, recoveries: list) -> list:
@@ -289,7 +315,8 @@ async def _bench(
         await asyncio.sleep(2.0)  # past the start-up transient
         s0, w0 = (await c.get("/state")).json(), time.perf_counter()
         end = time.monotonic() + duration
-        roles = [MIX_ROLES[i % len(MIX_ROLES)] for i in range(clients)] if mix == "mixed" else None
+        table = {"mixed": MIX_ROLES, "churn": CHURN_ROLES}.get(mix)
+        roles = None if table is None else [table[i % len(table)] for i in range(clients)]
         parts = [
             {
                 "end": end, "interval": interval, "toggle_every": toggle_every, "names": names,
@@ -375,6 +402,8 @@ async def _bench(
             "downloads": int(len(downloads)),
             **{f"{k}_p99": pct(np.asarray(v) * 1e3, 99) for k, v in lat.items()},
         },
+        # the churn's structural commands: how many, and the slowest answer of each kind
+        "churn": {k: {"n": len(lat[k]), "max_ms": pct(np.asarray(lat[k]) * 1e3, 100)} for k in CHURN_KINDS if k in lat} or None,
     }
 
 
@@ -419,7 +448,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-compile", action="store_true", help="start the service with the eager step")
     ap.add_argument("--no-monitor", action="store_true", help="start the service without the certificate monitor")
     ap.add_argument("--no-sim-process", action="store_true", help="start the service with the loop in a thread of its process")
-    ap.add_argument("--mix", choices=("polls", "mixed"), default="polls", help="polls: every client polls and toggles; mixed: roles (see above)")
+    ap.add_argument(
+        "--mix", choices=("polls", "mixed", "churn"), default="polls",
+        help="polls: every client polls and toggles; mixed: roles; churn: mixed with twins, plants and scenarios changing (see above)",
+    )
     ap.add_argument("--twin", choices=("checkpoint", "ude"), default=None, help="fork a twin first: another checkpoint, or the UDE off")
     ap.add_argument(
         "--trace-seconds", type=float, default=None, help="the started service's trace ring (serve --trace-seconds), to see it fill"
@@ -536,7 +568,13 @@ def main(argv: list[str] | None = None) -> int:
             f" {cp['flights_done']} / {cp['flights']} flights in {cp['wall_s']} s; missed deadlines while it flew"
             f" {cp['missed_deadlines']} of {cp['steps']} steps ({100 * cp['missed_fraction']:.2f} %)"
         )
-    if args.mix == "mixed":
+    if args.mix == "churn":
+        churn = res["churn"] or {}
+        print("structural commands: " + ", ".join(f"{k} {v['n']} (slowest {v['max_ms']} ms)" for k, v in churn.items()))
+        slowest = max((v["max_ms"] or 0 for v in churn.values()), default=0)
+        ok = res["missed_fraction"] <= 0.005 and (lat["poll_p99"] or 0) < 30 and slowest < 1000 and res["errors"] == 0
+        print(f"targets (missed <= 0.5 %, poll p99 < 30 ms, every structural command within 1 s, no errors): {'met' if ok else 'NOT met'}")
+    elif args.mix == "mixed":
         print(f"{lat['downloads']} full downloads: p99 {lat['download_p99']} ms, max {lat['download_max']} ms")
         ok = (
             res["missed_fraction"] <= 0.005 and (lat["poll_p99"] or 0) < 30 and (lat["download_p99"] or 0) < 250 and res["errors"] == 0

@@ -72,6 +72,26 @@ class TwinInfo(BaseModel):
     attitude: bool = Field(description="attitude loop on")
 
 
+class Building(BaseModel):
+    """A command accepted whose run needs a compiled step the process does not have: it is being
+    built, and the command takes effect when it is ready (``RunStatus.build`` follows it)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    building: str = Field(description="what is being built, e.g. \"twin (attitude off)\"; GET /state's build says when it is done")
+
+
+class BuildStatus(BaseModel):
+    """The last build of a compiled step for a structure the process had none for."""
+
+    model_config = ConfigDict(frozen=True)
+
+    what: str = Field(description="the command that needed it, e.g. \"scenario 'x' (preset acc2026-code)\"")
+    state: Literal["building", "done", "failed"]
+    seconds: float = Field(description="since the build started; its length once done or failed")
+    error: str | None = Field(None, description="why it failed (the command then did not take effect)")
+
+
 class ScenarioStatus(BaseModel):
     """The scenario the run flies (POST /scenario): its timeline's progress."""
 
@@ -116,6 +136,13 @@ class RunStatus(BaseModel):
     scenario: ScenarioStatus | None = Field(description="the scenario being flown (POST /scenario), if any")
     warnings: tuple[str, ...]
     monitor: MonitorStatus | None = Field(None, description="the live contraction certificate; None when it is off")
+    build: BuildStatus | None = Field(
+        None,
+        description=(
+            "the last build of a compiled step (a scenario with another preset or reference, a twin of such a run"
+            " with the attitude loop switched); None when none was needed. While one runs the run is paused"
+        ),
+    )
 
 
 @dataclass(frozen=True)
@@ -209,6 +236,8 @@ class Runner:
         self._twin_traces: Traces | None = None
         self._twin_id = 0
         self._api_ids = itertools.count(1)  # disturbance ids, unique over the runner's life
+        self._build_lock = threading.Lock()
+        self._build: tuple[str, float, float | None, str | None] | None = None  # what, start, end, error
         plan = RunPlan(infos={checkpoint.name: checkpoint})
         plan.ctx.files[checkpoint.name] = (checkpoint.name, checkpoint.sha256)
         self.changed = threading.Event()  # set at each publish: a reader in another process follows it
@@ -318,6 +347,7 @@ class Runner:
     def resume(self) -> None:
         def do() -> None:
             self._check_can_fly()
+            self._check_no_build()
             self._paused = False
             self._clock.rebase(time.perf_counter())
 
@@ -353,7 +383,17 @@ class Runner:
 
     def start_run(self, plan: RunPlan) -> None:
         """Start the run ``plan`` describes at the next step boundary (a scenario's events then
-        apply at their steps, and the run pauses at its end). ValueError: nothing changed."""
+        apply at their steps, and the run pauses at its end). ValueError: nothing changed;
+        Conflict while a build runs (it starts a run of its own when done)."""
+        self._check_no_build()
+        self._start_run(plan)
+
+    def _check_no_build(self) -> None:
+        b = self._build
+        if b is not None and b[2] is None:
+            raise Conflict(f"a build is running ({b[0]}); the run stays paused until it is done (GET /state's build)")
+
+    def _start_run(self, plan: RunPlan) -> None:
         traces = self._ring()  # allocated outside the sim thread
         twin_traces = self._ring() if self._twin is not None and plan.loop is None else None
 
@@ -381,12 +421,64 @@ class Runner:
 
         self.call(do)
 
-    def fly(self, doc, models_dir) -> None:
+    def fly(self, doc, models_dir) -> Building | None:
         """Plan the scenario, shipped name or recording ``doc`` (``server.scenarios``) against
-        the flown loop and start it; PlanError for one the service cannot fly."""
+        the flown loop and start it; PlanError for one the service cannot fly. A plan whose loop
+        needs a compiled step built returns ``Building`` at once and starts when it is ready."""
         from server import scenarios  # it plans against a Runner
 
-        self.start_run(scenarios.plan(doc, self, models_dir))
+        plan = scenarios.plan(doc, self, models_dir)
+        if plan.loop is not None and not plan.loop.step_built:
+            p = plan.loop.params
+            what = f"scenario {plan.name!r} (preset {p.preset}, reference {plan.loop.reference_mode})"
+            return self._build_then(what, plan.loop, lambda was_paused: self._start_run(plan))
+        self.start_run(plan)
+        return None
+
+    def _build_then(self, what: str, loop: ClosedLoop, then: Callable[[bool], Any]) -> Building:
+        """Build loop's compiled step in a thread of its own, the run paused meanwhile, then call
+        then(whether the run was paused before). A compiled build holds the GIL for seconds, in stretches that no switch interval breaks
+        up: a sim thread stepping beside it misses deadlines by the score, so the run waits, paused,
+        instead. Conflict while another build runs."""
+        with self._build_lock:
+            if self._build is not None and self._build[2] is None:
+                raise Conflict(f"a build is already running ({self._build[0]}); GET /state's build says when it is done")
+            self._build = (what, time.perf_counter(), None, None)
+        was_paused = self.call(self._pause_for_build)
+
+        def build() -> None:
+            error = None
+            try:
+                loop.step()  # the build; the run's start resets the loop
+                then(was_paused)
+            except Exception as e:  # noqa: BLE001 - reported in /state, the run goes on as it was
+                error = f"{type(e).__name__}: {str(e)[:300]}"
+            with self._build_lock:
+                self._build = (what, self._build[1], time.perf_counter(), error)
+            if error is not None and not was_paused:
+                try:
+                    self.resume()
+                except Exception:  # noqa: BLE001 - a run that cannot resume says so in /state
+                    pass
+            try:
+                self.call(lambda: None)  # publish the build's end
+            except LoopNotRunning:
+                pass
+
+        threading.Thread(target=build, name="slungsim-build", daemon=True).start()
+        return Building(building=what)
+
+    def _pause_for_build(self) -> bool:
+        was, self._paused = self._paused, True
+        return was
+
+    def _build_status(self, now: float) -> BuildStatus | None:
+        b = self._build
+        if b is None:
+            return None
+        what, t0, t1, error = b
+        state = "building" if t1 is None else "failed" if error else "done"
+        return BuildStatus.model_construct(what=what, state=state, seconds=(now if t1 is None else t1) - t0, error=error)
 
     def _begin(self, plan: RunPlan, key: str) -> LiveRun:
         """Make ``plan`` the run (its loop reset to t = 0), flying checkpoint ``key`` of its ctx,
@@ -509,7 +601,7 @@ class Runner:
         prepared = prepare(self._loop, model=model, attitude=attitude)
         traces = self._ring()
 
-        def do() -> TwinInfo:
+        def do(resume: bool = False) -> TwinInfo:
             self._check_can_fly()
             twin = fork(self._loop, model=model, ude_enabled=ude_enabled, attitude=attitude, prepared=prepared)
             self._twin = Lockstep(self._loop, twin)
@@ -523,8 +615,14 @@ class Runner:
                 attitude=twin.params.attitude.enabled,
             )
             self._twin_id += 1
+            if resume:  # after a build that paused the run
+                self._paused = False
+                self._clock.rebase(time.perf_counter())
             return self._twin_info
 
+        if not prepared.step_built:
+            label = ", ".join(f"{k} {'on' if v is True else 'off' if v is False else v}" for k, v in variant.items())
+            return self._build_then(f"twin ({label})", prepared, lambda was_paused: self.call(lambda: do(resume=not was_paused)))
         return self.call(do)
 
     def end_twin(self) -> bool:
@@ -694,6 +792,7 @@ class Runner:
             reason=self._failure or s.reason[0],
             warnings=tuple(warnings),
             monitor=None if self._monitor is None else self._monitor.status(now),
+            build=self._build_status(now),
         )
         self._version += 1
         return Published(
@@ -749,6 +848,6 @@ def _check_speed(speed: float) -> float:
 
 
 __all__ = [
-    "CheckpointInfo", "Conflict", "LoopNotRunning", "Published", "Run", "RunStatus", "Runner", "ScenarioStatus", "TwinInfo", "build_loop",
+    "BuildStatus", "Building", "CheckpointInfo", "Conflict", "LoopNotRunning", "Published", "Run", "RunStatus", "Runner", "ScenarioStatus", "TwinInfo", "build_loop",
     "copy_rows", "scenario0",
 ]

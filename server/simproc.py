@@ -36,7 +36,9 @@ T = TypeVar("T")
 
 START_TIMEOUT_S = 300.0  # a cold compiled build takes ~35 s; a loaded machine, more
 STOP_TIMEOUT_S = 10.0
-BUILD_TIMEOUT_S = 120.0  # commands that build a loop (another plant, a scenario's preset)
+# commands that load checkpoints in the sim process first (a scenario's, a twin's); no command waits
+# on a compiled build (``Runner.fly`` and ``fork_twin`` answer ``Building`` and go on)
+PLAN_TIMEOUT_S = 30.0
 
 
 class RemoteRunner:
@@ -160,10 +162,10 @@ class RemoteRunner:
         return self._rpc("set_speed", speed)
 
     def reset(self, **kwargs) -> None:
-        self._rpc("reset", timeout=BUILD_TIMEOUT_S, **kwargs)
+        self._rpc("reset", **kwargs)
 
-    def fly(self, doc, models_dir) -> None:
-        self._rpc("fly", doc, str(models_dir), timeout=BUILD_TIMEOUT_S)
+    def fly(self, doc, models_dir):
+        return self._rpc("fly", doc, str(models_dir), timeout=PLAN_TIMEOUT_S)
 
     def add_disturbance(self, item) -> int:
         return self._rpc("add_disturbance", item)
@@ -179,7 +181,7 @@ class RemoteRunner:
 
     def fork_twin(self, *, model: CCMModel | None = None, info: CheckpointInfo | None = None, **kwargs):
         data = None if model is None else checkpoint_bytes(model)
-        return self._rpc("fork_twin", model=data, info=info, timeout=BUILD_TIMEOUT_S, **kwargs)
+        return self._rpc("fork_twin", model=data, info=info, timeout=PLAN_TIMEOUT_S, **kwargs)
 
     def end_twin(self) -> bool:
         return self._rpc("end_twin")
