@@ -36,13 +36,17 @@ def add_parsers(subparsers) -> None:
     p = subparsers.add_parser(
         "serve",
         help="fly the closed loop in real time: viser scene + REST API",
-        description="One process: the sim flies figure-8 at once, the scene and the API print their URLs.",
+        description=(
+            "Fly the closed loop against the wall clock: the sim steps in a process of its own (--no-sim-process:"
+            " a thread of the service), the viser scene and the REST API print their URLs, and the figure-8 flies at once."
+        ),
     )
-    p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1: loopback only, not reachable from other hosts)")
-    p.add_argument("--api-port", type=_port, default=8000, help="REST API port (0: any free one)")
-    p.add_argument("--viser-port", type=_port, default=8080, help="viser scene port (0: any free one)")
+    p.add_argument("--host", default="127.0.0.1", metavar="HOST", help="interface to bind (default 127.0.0.1: loopback only, not reachable from other hosts)")
+    p.add_argument("--api-port", type=_port, default=8000, metavar="PORT", help="REST API port (0: any free one)")
+    p.add_argument("--viser-port", type=_port, default=8080, metavar="PORT", help="viser scene port (0: any free one)")
     p.add_argument(
-        "--checkpoint", default=None, help="file name in the models folder (default ccm_default.pt, else acc2026_authors.pt)"
+        "--checkpoint", default=None, metavar="NAME",
+        help="file name in the models folder (default ccm_default.pt, else acc2026_authors.pt)",
     )
     p.add_argument(
         "--models-dir",
@@ -50,8 +54,8 @@ def add_parsers(subparsers) -> None:
         default=None,
         help="folder of checkpoints the service lists and loads (default: $SLUNGSIM_MODELS_DIR, else the shipped models)",
     )
-    p.add_argument("--trajectory", default="figure8", choices=TRAJECTORIES)
-    p.add_argument("--preset", default="paper", choices=PRESET_NAMES)
+    p.add_argument("--trajectory", default="figure8", choices=TRAJECTORIES, help="reference trajectory flown at start")
+    p.add_argument("--preset", default="paper", choices=PRESET_NAMES, help="parameter preset")
     p.add_argument(
         "--compile",
         action=argparse.BooleanOptionalAction,
@@ -65,6 +69,7 @@ def add_parsers(subparsers) -> None:
     p.add_argument(
         "--trace-seconds",
         type=float,
+        metavar="S",
         default=600.0,
         help="sim seconds the trace ring keeps (1-3600, default 600: 10 min at 100 Hz); a twin keeps as many",
     )
@@ -81,6 +86,7 @@ def add_parsers(subparsers) -> None:
         "--monitor-nice",
         type=_niceness,
         default=None,
+        metavar="N",
         help=(
             "niceness of the monitor's process above the service's (0-19, default 19: it takes what CPU the"
             " steps and requests leave, and counts the evaluations it skips; 0 on a machine with cores to spare)"

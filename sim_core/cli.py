@@ -17,17 +17,12 @@ from pathlib import Path
 import numpy as np
 
 from sim_core.assets import ENV_MODELS_DIR, checkpoint_path, models_dir
+from sim_core.cli_base import (
+    EXIT_LEFT_DOMAIN, EXIT_MISMATCH, UsageError, add_compile_arg, add_json_arg, add_quiet_arg, deprecated_alias, print_result,
+)
+from sim_core.cli_base import bounded as _bounded
 from sim_core.params import PRESET_NAMES
 from sim_core.reference import TRAJECTORIES
-
-
-class UsageError(Exception):
-    """Bad input from the command line; exit code 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line, not the usage block
-        raise UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
 
 
 def add_models_dir_arg(sp: argparse.ArgumentParser) -> None:
@@ -55,19 +50,6 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
     if len(vals) != n or not all(np.isfinite(vals)):
         raise argparse.ArgumentTypeError(f"{what} must be {n} finite comma-separated numbers, got {len(vals)}")
     return vals
-
-
-def _bounded(lo: float, hi: float, kind=float):
-    def parse(text: str):
-        try:
-            v = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-        if not (lo <= v <= hi):
-            raise argparse.ArgumentTypeError(f"{v} is outside [{lo}, {hi}]")
-        return v
-
-    return parse
 
 
 def build_params(args):
@@ -179,11 +161,13 @@ def _run_scenario(args):
         if args.record:
             from sim_core.recording import record_scenario
 
-            traces, log, rec = record_scenario(sc, duration=args.duration, models_dir=args.models_dir, progress=not args.quiet)
+            traces, log, rec = record_scenario(
+                sc, duration=args.duration, models_dir=args.models_dir, compile=args.compile, progress=not args.quiet
+            )
             Path(args.record).parent.mkdir(parents=True, exist_ok=True)
             Path(args.record).write_text(rec.model_dump_json(indent=1, exclude_defaults=False) + "\n")
         else:
-            traces, log = run_scenario(sc, duration=args.duration, models_dir=args.models_dir, progress=not args.quiet)
+            traces, log = run_scenario(sc, duration=args.duration, models_dir=args.models_dir, compile=args.compile, progress=not args.quiet)
     except (ScenarioError, FileNotFoundError, NotADirectoryError) as e:
         raise UsageError(str(e)) from None
     meta = {**sc.params().model_dump(), "scenario": sc.model_dump(mode="json")}
@@ -229,7 +213,7 @@ def cmd_simulate(args) -> int:
         t0 = time.perf_counter()
         traces = simulate(
             args.trajectory, duration=63.0 if args.duration is None else args.duration, params=params, checkpoint=model,
-            batch=args.batch, x0=x0, seed=args.seed, reference=args.reference, progress=not args.quiet,
+            batch=args.batch, x0=x0, seed=args.seed, reference=args.reference, compile=args.compile, progress=not args.quiet,
         )
         meta, title = params.model_dump(), f"{args.trajectory}, preset {args.preset}"
     rate = traces.count / (time.perf_counter() - t0)
@@ -254,11 +238,16 @@ def cmd_simulate(args) -> int:
     for write in getattr(args, "outputs", ()):  # outputs the layers above add (slungsim: --html)
         write(args, tr, params, title)
     summary = summarize(tr, rate, traces.alive.numpy(), traces.reason)
-    print(json.dumps(summary))
-    if summary["diverged"]:
-        print(f"warning: {summary['diverged']} scenario(s) left the model's domain: {summary['reasons'][0]}", file=sys.stderr)
-        return 3
-    return 0
+    print_result(summary)
+    return _domain_exit(summary)
+
+
+def _domain_exit(summary: dict) -> int:
+    """EXIT_LEFT_DOMAIN (with the reason on stderr) where a flight of the summary left the domain."""
+    if not summary["diverged"]:
+        return 0
+    print(f"warning: {summary['diverged']} flight(s) left the model's domain: {summary['reasons'][0]}", file=sys.stderr)
+    return EXIT_LEFT_DOMAIN
 
 
 def cmd_replay(args) -> int:
@@ -292,11 +281,12 @@ def cmd_replay(args) -> int:
             raise UsageError(f"--compare {compare}: x has shape {x0.shape}, the replay {tr['x'].shape}, at other times")
         summary["compared_rows"] = len(x0)
         summary["max_abs_dx"] = float(np.nanmax(np.abs(x0 - x))) if x0.size else 0.0
-        code = 0 if summary["max_abs_dx"] == 0 and np.array_equal(np.isnan(x0), np.isnan(x)) else 4
+        same = summary["max_abs_dx"] == 0 and np.array_equal(np.isnan(x0), np.isnan(x))
+        code = 0 if same else EXIT_MISMATCH
     if rec.code_version != (now := _code_version()):
         print(f"note: recorded with {rec.code_version}, replayed with {now}", file=sys.stderr)
-    print(json.dumps(summary))
-    return code
+    print_result(summary)
+    return code or _domain_exit(summary)
 
 
 def _holds_traces(path: str) -> bool:
@@ -346,12 +336,15 @@ def cmd_paper(args) -> int:
     from sim_core.run import simulate
 
     model, info = _load_model(args)
-    out = Path(args.out_dir)
+    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     runs, summary = {}, {"checkpoint": info["name"], "preset": "paper", "trajectory": "figure8"}
     for on in (True, False):
         t0 = time.perf_counter()
-        traces = simulate("figure8", duration=63.0, params="paper", checkpoint=model, ude=on, seed=args.seed, progress=not args.quiet)
+        traces = simulate(
+            "figure8", duration=63.0, params="paper", checkpoint=model, ude=on, seed=args.seed, compile=args.compile,
+            progress=not args.quiet,
+        )
         tr = traces.to_npz_dict()
         label = f"UDE {'on' if on else 'off'}"
         runs[label] = tr
@@ -364,52 +357,73 @@ def cmd_paper(args) -> int:
         np.savez_compressed(out / f"figure8_ude_{'on' if on else 'off'}.npz", **tr)
     plot_runs(runs, out / "figure8_paper.png", title=f"paper preset, figure-8, 63 s, checkpoint {info['name']}")
     (out / "figure8_paper.json").write_text(json.dumps(summary, indent=2))
-    print(json.dumps(summary))
-    return 0
+    print_result(summary)
+    left = [s for s in summary.values() if isinstance(s, dict) and s["diverged"]]
+    return _domain_exit(left[0]) if left else 0
 
 
 def cmd_bench(args) -> int:
     from sim_core.bench import run_bench
 
-    res = run_bench(steps=args.steps, batch=args.batch, compile=args.compile, train=not args.no_train)
+    res = run_bench(steps=args.steps, batch=args.batch, compile=args.compile, train=args.train)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
     if args.json:
-        print(json.dumps(res))
+        print_result(res)
     else:
         for k, v in res.items():
             print(f"{k:32s} {v}")
-        print(json.dumps(res))
     return 0
 
 
 def _add_sim_args(sp: argparse.ArgumentParser) -> None:
-    sp.add_argument("--preset", choices=PRESET_NAMES, default="paper", help="parameter preset (default: paper)")
-    sp.add_argument(
-        "--checkpoint", metavar="PATH|NAME", help="checkpoint file (either format) or a name in the models folder (default: ccm_default.pt)"
-    )
+    sp.add_argument("--preset", choices=PRESET_NAMES, default="paper", help="parameter preset")
+    add_checkpoint_arg(sp)
     add_models_dir_arg(sp)
-    sp.add_argument("--seed", type=_bounded(0, 2**31 - 1, int), default=0, help="noise seed")
+    sp.add_argument("--seed", type=_bounded(0, 2**31 - 1, int), default=0, metavar="N", help="noise seed")
+
+
+def add_checkpoint_arg(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument(
+        "--checkpoint", metavar="PATH|NAME",
+        help="checkpoint file (either format) or a name in the models folder (default: ccm_default.pt)",
+    )
+
+
+_COMPILE_FLIGHT = "fly the torch.compile'd step (a build of about half a minute, seconds from inductor's cache) or the eager one"
 
 
 def add_parsers(sub) -> None:
     """Register ``simulate``, ``replay``, ``paper`` and ``bench`` on an argparse subparsers object."""
-    sp = sub.add_parser("simulate", help="run the closed loop headless and write traces", description="Run the closed loop headless; write traces.npz (and CSV, plot) and print a JSON summary.")
-    sp.add_argument("--trajectory", choices=TRAJECTORIES, default="figure8")
+    sp = sub.add_parser(
+        "simulate",
+        help="run the closed loop headless and write traces",
+        description="Run the closed loop headless; write traces.npz (and CSV, plot) and print a JSON summary.",
+    )
+    sp.add_argument("--trajectory", choices=TRAJECTORIES, default="figure8", help="reference trajectory")
     sp.add_argument(
         "--scenario",
         metavar="FILE",
-        help="fly a scenario file (.yaml, .yml or .json), or a shipped one by name (e.g. wind_ramp): it sets the run and its events",
+        help="fly a scenario file (.yaml, .yml or .json), or a shipped one by name (e.g. wind_ramp): it sets the run and its events (default: none, the options below set the run)",
     )
-    sp.add_argument("--duration", type=_bounded(0.01, 3600.0), default=None, help="seconds (default 63; with --scenario: cut it short)")
-    sp.add_argument("--dt", type=_bounded(1e-4, 0.05), default=0.01, help="step [s] (default 0.01)")
+    sp.add_argument(
+        "--duration", type=_bounded(0.01, 3600.0), default=None, metavar="S",
+        help="seconds (default: 63; with --scenario: the scenario's, or shorter)",
+    )
+    sp.add_argument("--dt", type=_bounded(1e-4, 0.05), default=0.01, metavar="S", help="step [s]")
     _add_sim_args(sp)
-    sp.add_argument("--ude", action=argparse.BooleanOptionalAction, default=True, help="UDE compensation (default on)")
-    sp.add_argument("--attitude", action=argparse.BooleanOptionalAction, default=True, help="attitude loop (default on)")
-    sp.add_argument("--disturbance", type=lambda s: _floats(s, 12, "--disturbance"), metavar="N,N,...(12)", help="constant delta [N] (default: the paper's delta_c)")
+    sp.add_argument("--ude", action=argparse.BooleanOptionalAction, default=True, help="UDE compensation")
+    sp.add_argument("--attitude", action=argparse.BooleanOptionalAction, default=True, help="attitude loop")
+    sp.add_argument(
+        "--disturbance", type=lambda s: _floats(s, 12, "--disturbance"), metavar="N,N,...(12)",
+        help="constant delta [N] (default: the paper's delta_c)",
+    )
     g = sp.add_mutually_exclusive_group()
-    g.add_argument("--noise-std", type=_bounded(0.0, 50.0), metavar="S", help="Gaussian noise S*N(0,1) [N]")
-    g.add_argument("--noise-uniform", type=_bounded(0.0, 50.0), metavar="S", help="uniform noise S*U(0,1) [N]")
+    g.add_argument("--noise-std", type=_bounded(0.0, 50.0), metavar="S", help="Gaussian noise S*N(0,1) [N] (default: the preset's noise)")
+    g.add_argument("--noise-uniform", type=_bounded(0.0, 50.0), metavar="S", help="uniform noise S*U(0,1) [N] (default: the preset's noise)")
     g.add_argument("--no-noise", action="store_true", help="no stochastic disturbance")
-    sp.add_argument("--noise-off-at", type=_bounded(0.0, 1e6), metavar="T", help="switch the noise off at T [s]")
+    sp.add_argument("--noise-off-at", type=_bounded(0.0, 1e6), metavar="T", help="switch the noise off at T [s] (default: the preset's, 31.5 s for paper)")
     sp.add_argument(
         "--plant",
         action="append",
@@ -417,12 +431,15 @@ def add_parsers(sub) -> None:
         help=(
             "the flown plant apart from the model the controller, reference and UDE use, e.g."
             " physical.m_p=1.69, physical.m_q, physical.l, physical.J=0.1,0.1,0.3, drag.rho,"
-            " drag.cda_payload, drag.cda_drone (repeatable)"
+            " drag.cda_payload, drag.cda_drone (repeatable; default: the model itself)"
         ),
     )
-    sp.add_argument("--x0", metavar="FILE.npy", help="initial state (18,) or (B, 18)")
-    sp.add_argument("--batch", type=_bounded(1, 65536, int), default=1, help="scenarios run at once")
-    sp.add_argument("--reference", choices=("rk4", "flat"), default="rk4", help="x* by RK4 of the model under k* (as the authors build it) or the exact flat reference")
+    sp.add_argument("--x0", metavar="FILE.npy", help="initial state (18,) or (B, 18) (default: the reference's start)")
+    sp.add_argument("--batch", type=_bounded(1, 65536, int), default=1, metavar="B", help="scenarios run at once")
+    sp.add_argument(
+        "--reference", choices=("rk4", "flat"), default="rk4",
+        help="x* by RK4 of the model under k* (as the authors build it) or the exact flat reference",
+    )
     sp.add_argument(
         "--network-dtype",
         choices=("float32", "float64"),
@@ -432,13 +449,15 @@ def add_parsers(sub) -> None:
         "--certificate",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="add the contraction certificate along the run to the npz: ccm_max_eig (> 0 where the condition fails) and ccm_energy (a fraction of a millisecond of CPU per recorded state; default on)",
+        help="add the contraction certificate along the run to the npz: ccm_max_eig (> 0 where the condition fails) and ccm_energy (a fraction of a millisecond of CPU per recorded state)",
     )
-    sp.add_argument("--out", required=True, metavar="traces.npz")
+    add_compile_arg(sp, default=False, help=_COMPILE_FLIGHT)
+    sp.add_argument("--out", required=True, metavar="traces.npz", help="the traces (folder created)")
     sp.add_argument("--record", metavar="recording.json", help="with --scenario: also write the run's recording (slungsim replay re-runs it)")
-    sp.add_argument("--csv", metavar="traces.csv")
-    sp.add_argument("--plot", metavar="fig.png")
-    sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    sp.add_argument("--csv", metavar="traces.csv", help="also write the traces as CSV (one scenario)")
+    sp.add_argument("--plot", metavar="fig.png", help="also draw the payload error and the UDE errors")
+    add_json_arg(sp)
+    add_quiet_arg(sp)
     sp.set_defaults(func=cmd_simulate, _defaults={k: sp.get_default(k) for k in _SCENARIO_OWNS})
 
     rp = sub.add_parser(
@@ -448,34 +467,47 @@ def add_parsers(sub) -> None:
     )
     rp.add_argument("recording", metavar="RECORDING.json|.npz", help="a recording, or the npz of a live run (GET /recording) holding one and its traces")
     add_models_dir_arg(rp)
-    rp.add_argument("--out", required=True, metavar="traces.npz")
+    rp.add_argument("--out", required=True, metavar="traces.npz", help="the replayed traces (folder created)")
     rp.add_argument(
         "--compare",
         metavar="ORIGINAL.npz",
-        help="report max |dx| against the original run's traces (exit 4 unless 0); default: the recording's own traces when it is an npz holding them",
+        help=f"report max |dx| against the original run's traces (exit {EXIT_MISMATCH} unless 0); default: the recording's own traces when it is an npz holding them",
     )
-    rp.add_argument(
-        "--compile",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="fly the torch.compile'd step (a build of about half a minute) or the eager one; default: the kind that flew the recording, as bit for bit needs",
+    add_compile_arg(
+        rp, default=None,
+        help=f"{_COMPILE_FLIGHT}; default: the kind that flew the recording, as bit for bit needs",
     )
-    rp.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_json_arg(rp)
+    add_quiet_arg(rp)
     rp.set_defaults(func=cmd_replay)
 
-    pp = sub.add_parser("paper", help="the paper's figure-8 experiment, UDE on vs off", description="Run the paper's figure-8 experiment (63 s, delta_c + 0.3 U(0,1) noise until 31.5 s) with the UDE on and off.")
-    pp.add_argument("--checkpoint", metavar="PATH|NAME", help="checkpoint file or name in the models folder (default: ccm_default.pt)")
+    pp = sub.add_parser(
+        "paper",
+        help="the paper's figure-8 experiment, UDE on vs off",
+        description=(
+            "Run the paper's figure-8 experiment (63 s, delta_c + 0.3 U(0,1) noise until 31.5 s) with the UDE on and off;"
+            " write both runs' traces, figure8_paper.png and figure8_paper.json to --out."
+        ),
+    )
+    add_checkpoint_arg(pp)
     add_models_dir_arg(pp)
-    pp.add_argument("--seed", type=_bounded(0, 2**31 - 1, int), default=0)
-    pp.add_argument("--out-dir", default="out/paper", metavar="DIR")
-    pp.add_argument("--quiet", action="store_true")
+    pp.add_argument("--seed", type=_bounded(0, 2**31 - 1, int), default=0, metavar="N", help="noise seed")
+    pp.add_argument("--out", default="out/paper", metavar="DIR", help="folder for the traces, the figure and the summary (created)")
+    deprecated_alias(pp, "--out-dir", "--out")
+    add_compile_arg(pp, default=False, help=_COMPILE_FLIGHT)
+    add_json_arg(pp)
+    add_quiet_arg(pp)
     pp.set_defaults(func=cmd_paper)
 
-    bp = sub.add_parser("bench", help="closed-loop (and trainer) speed", description="Measure closed-loop speed with the authors' checkpoint: one scenario as the server steps it, and a batch of 1024.")
-    bp.add_argument("--json", action="store_true", help="only the JSON line")
-    bp.add_argument("--steps", type=_bounded(10, 100000, int), default=2000, help="single-scenario steps timed")
-    bp.add_argument("--batch", type=_bounded(1, 65536, int), default=1024)
-    bp.add_argument("--compile", action=argparse.BooleanOptionalAction, default=True, help="torch.compile the step (default on)")
-    bp.add_argument("--no-train", action="store_true", help="skip the trainer benchmark")
+    bp = sub.add_parser(
+        "bench",
+        help="closed-loop (and trainer) speed",
+        description="Measure closed-loop speed with the authors' checkpoint: one scenario as the server steps it, and a batch of 1024.",
+    )
+    bp.add_argument("--steps", type=_bounded(10, 100000, int), default=2000, metavar="N", help="single-scenario steps timed")
+    bp.add_argument("--batch", type=_bounded(1, 65536, int), default=1024, metavar="B", help="scenarios of the batched figure")
+    add_compile_arg(bp, default=True, help="torch.compile the step")
+    bp.add_argument("--train", action=argparse.BooleanOptionalAction, default=True, help="also time the trainer's step")
+    bp.add_argument("--out", metavar="bench.json", help="also write the figures to this file (default: stdout only)")
+    add_json_arg(bp)
     bp.set_defaults(func=cmd_bench)
-

@@ -120,16 +120,19 @@ class Recorder:
         )
 
 
-def record_scenario(sc: Scenario, *, duration: float | None = None, models_dir=None, progress: bool = False):
-    """Fly the scenario headless and record it: (Traces, [LoggedEvent], Recording)."""
-    loop, ctx = build_loop(sc, models_dir=models_dir)
+def record_scenario(
+    sc: Scenario, *, duration: float | None = None, models_dir=None, compile: bool = False, progress: bool = False
+):
+    """Fly the scenario headless and record it: (Traces, [LoggedEvent], Recording); ``compile``:
+    the torch.compile'd step, which the recording notes so that a replay flies the same kind."""
+    loop, ctx = build_loop(sc, models_dir=models_dir, compile=compile)
     dt = loop.params.dt
     n = int(round((sc.duration if duration is None else min(duration, sc.duration)) / dt))
     tr, log = fly(loop, ctx, n, sc.timeline(dt), progress=progress, label=sc.name or sc.trajectory)
     rec = Recorder(sc, ctx)
     for e in log:
         rec.note(e.step, e.event)
-    return tr, log, rec.recording(n)
+    return tr, log, rec.recording(n).model_copy(update={"compiled": loop.compiled})
 
 
 def to_npz(rec: Recording, traces: dict[str, np.ndarray]) -> bytes:

@@ -167,6 +167,19 @@ def test_leaving_the_domain_is_a_row_not_a_failure():
     assert out["bands"]["a"].table()["flying_fraction"][-1] == 0.0
 
 
+def test_the_command_fails_when_flights_leave_the_domain(tmp_path, capsys):
+    from sim_core.cli_base import EXIT_LEFT_DOMAIN
+    from slungsim.cli import main
+
+    d = doc(scenarios=2, duration=1.0, constant={"payload": {"center": [0, 0, 0]}, "drones": {"center": [25, 0, 0], "half_width": 0}}, arms=[{"name": "a"}], noise={"kind": "none"}, wind={})
+    (tmp_path / "c.json").write_text(json.dumps(d))
+    rc = main(["campaign", str(tmp_path / "c.json"), "--out", str(tmp_path / "o"), "--json"])
+    out, err = capsys.readouterr()
+    assert rc == EXIT_LEFT_DOMAIN == 3, err
+    assert json.loads(out)["arms"]["a"]["left_domain"] == 2 and "left the model's domain" in err
+    torch.set_num_threads(1)
+
+
 # ----- bands -----
 
 
@@ -238,7 +251,7 @@ def test_command_line_writes_every_output(tmp_path, capsys):
     assert (tmp_path / "o" / "figure.png").stat().st_size > 10_000
     (tmp_path / "bad.json").write_text(json.dumps(doc(scenarios=0)))
     for args, text in (
-        ([str(tmp_path / "c.json"), "--device", "cuda"], "--device cuda"),
+        ([str(tmp_path / "c.json"), "--device", "cuda"], "unrecognized arguments: --device cuda"),  # cpu only: no such option
         ([str(tmp_path / "c.json"), "--address", "auto"], "--address applies to --engine ray"),
         ([str(tmp_path / "bad.json")], "scenarios:"),
         ([str(tmp_path / "missing.yaml")], "cannot read"),

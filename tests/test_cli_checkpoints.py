@@ -40,7 +40,7 @@ def test_the_console_entry_point(tmp_path):
         [sys.executable, "-m", "slungsim", "simulate", "--checkpoint", "/etc/passwd", "--out", tmp_path / "o.npz"],
         capture_output=True, text=True, timeout=300, cwd=REPO,
     )
-    assert r.returncode == 1 and r.stderr.strip() == "error: passwd: not a checkpoint: a text file", r.stderr
+    assert r.returncode == 1 and r.stderr.strip() == "slungsim simulate: error: passwd: not a checkpoint: a text file", r.stderr
 
 
 def test_authors_checkpoint_matches_their_samples():
@@ -200,7 +200,7 @@ def test_non_checkpoints_are_named_by_the_cli(tmp_path):
         r = slungsim("simulate", "--checkpoint", path, "--out", tmp_path / "o.npz", "--quiet")
         lines = [ln for ln in r.stderr.strip().splitlines() if not ln.startswith("note:")]
         assert r.returncode == 1 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
-        assert lines[0].startswith("error: ") and expect in lines[0], (path, lines[0])
+        assert lines[0].startswith("slungsim simulate: error: ") and expect in lines[0], (path, lines[0])
 
 
 def test_bad_x0_files(tmp_path):

@@ -166,7 +166,7 @@ def test_simulate_scenario_writes_the_page(tmp_path):
 def test_simulate_html_into_a_folder_is_a_one_line_error(tmp_path):
     r = slungsim("simulate", "--duration", "0.05", "--no-certificate", "--quiet", "--out", tmp_path / "o.npz",
                  "--html", tmp_path)
-    assert r.returncode == 1 and r.stderr.count("\n") == 1 and r.stderr.startswith("error: "), r.stderr
+    assert r.returncode == 1 and r.stderr.count("\n") == 1 and r.stderr.startswith("slungsim simulate: error: "), r.stderr
 
 
 @pytest.fixture(scope="module")

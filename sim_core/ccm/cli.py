@@ -1,59 +1,76 @@
 """``train`` and ``certify`` subcommands, for ``slungsim`` (``add_parsers``) or standalone
-(``python -m sim_core.ccm.cli``). Handlers return an exit code; bad input gives one line on
-stderr and a non-zero code, never a traceback.
+(``python -m sim_core.ccm.cli``). Handlers return an exit code and raise ``UsageError`` or
+``Failure`` (sim_core.cli_base) for bad input: one line on stderr, never a traceback.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
+import types
+import typing
+from pathlib import Path
 from typing import Any
 
 from sim_core.ccm.device import DEVICES
+from sim_core.cli_base import (
+    Failure, Parser, UsageError, add_json_arg, add_quiet_arg, bounded, deprecated_alias, json_line, print_result, run,
+)
 
-EXIT_ERROR = 2
-
-
-def _fail(cmd: str, msg: str) -> int:
-    print(f"slungsim {cmd}: error: {' '.join(msg.split())}", file=sys.stderr)
-    return EXIT_ERROR
-
-
-def _unexpected(e: Exception) -> str:
-    first = (str(e).strip().splitlines() or [""])[0][:300]
-    return f"unexpected {type(e).__name__}: {first}"
+# TrainConfig fields whose flag is spelled as certify's option of the same meaning
+# (certify --lambda / --samples / --horizon); the old spellings stay as hidden aliases
+_TRAIN_FLAGS = {"lam": "--lambda", "certify_lam": "--certify-lambda", "certify_horizon_s": "--certify-horizon"}
 
 
 def _flag(name: str) -> str:
-    return "--" + name.replace("_", "-")
+    return _TRAIN_FLAGS.get(name, "--" + name.replace("_", "-"))
+
+
+def _field_arg(field) -> dict[str, Any]:
+    """argparse keywords for a TrainConfig field: a metavar by type, choices for a Literal and
+    --x/--no-x for a bool. Values stay strings; pydantic converts and validates them."""
+    ann = field.annotation
+    args = [a for a in typing.get_args(ann) if a is not type(None)]
+    if typing.get_origin(ann) in (typing.Union, types.UnionType) and len(args) == 1:
+        ann = args[0]
+    if ann is bool:
+        return {"action": argparse.BooleanOptionalAction}
+    if typing.get_origin(ann) is typing.Literal:
+        return {"choices": typing.get_args(ann)}
+    return {"metavar": {int: "N", float: "X"}.get(ann, "TEXT")}
+
+
+def _shown(value) -> str:
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    return "not set" if value is None else str(value)
 
 
 def add_parsers(subparsers: Any) -> None:
     """Register ``train`` and ``certify`` on an argparse subparsers object."""
     from sim_core.ccm.train import TrainConfig
+    from sim_core.cli import add_models_dir_arg
 
     tp = subparsers.add_parser(
         "train",
         help="train an N-CCM checkpoint",
-        description="Train the metric and controller; flags override the JSON config.",
+        description="Train the metric and controller; flags override the config document (YAML or JSON).",
     )
-    tp.add_argument("--config", metavar="F.json", help="training config (JSON object of the fields below)")
+    tp.add_argument("--config", metavar="FILE", help="training config: a YAML or JSON mapping of the fields below (default: the defaults shown)")
     tp.add_argument("--out", required=True, metavar="DIR/NAME.pt", help="checkpoint to write, card beside it (DIR is created)")
     tp.add_argument("--resume", action="store_true", help="continue from <out stem>.resume.pt")
-    tp.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_json_arg(tp)
+    add_quiet_arg(tp)
     group = tp.add_argument_group("config fields (override the file)")
     for name, field in TrainConfig.model_fields.items():
-        if name == "device":
-            group.add_argument(
-                "--device", dest="cfg_device", choices=DEVICES, default=None,
-                help=f"{field.description} (default {field.default}; the config file may name cuda:N)",
-            )
-            continue
-        # Values stay strings here; pydantic converts and validates them with the file's.
         # argparse %-formats help strings, so a literal "%" in a description must be doubled.
-        text = f"{field.description or name} (default {field.default})".replace("%", "%%")
-        group.add_argument(_flag(name), dest=f"cfg_{name}", metavar="V", default=None, help=text)
+        text = f"{field.description or name.replace('_', ' ')} (default: {_shown(field.default)})".replace("%", "%%")
+        if name == "device":
+            group.add_argument("--device", dest="cfg_device", choices=DEVICES, default=None, help=f"{text}; the config file may name cuda:N")
+            continue
+        group.add_argument(_flag(name), dest=f"cfg_{name}", default=None, help=text, **_field_arg(field))
+        if name in _TRAIN_FLAGS:
+            deprecated_alias(group, "--" + name.replace("_", "-"), _flag(name), dest=f"cfg_{name}", default=None)
     tp.set_defaults(func=cmd_train)
 
     cp = subparsers.add_parser(
@@ -62,51 +79,56 @@ def add_parsers(subparsers: Any) -> None:
         description="Certify a checkpoint (ours or the authors') on fresh samples.",
     )
     cp.add_argument("checkpoint", metavar="CHECKPOINT", help="a checkpoint file, or a name in the models folder")
+    add_models_dir_arg(cp)
+    cp.add_argument("--samples", type=bounded(1, 4_194_304, int), default=32768, metavar="N", help="samples per set")
+    cp.add_argument("--lambda", dest="lam", type=bounded(0.0, 10.0), default=0.5, metavar="X", help="contraction rate")
+    cp.add_argument("--f-b", type=bounded(1e-6, 50.0), default=None, metavar="X", help="control bound [N] (default: the checkpoint's)")
+    cp.add_argument("--a", type=bounded(1e-6, 10.0), default=None, metavar="X", help="saturation factor (default: the checkpoint's)")
+    cp.add_argument("--seed", type=bounded(0, 2**31 - 1, int), default=0, metavar="N", help="seed of the certification stream")
+    cp.add_argument("--envelope", action=argparse.BooleanOptionalAction, default=True, help="also certify the reference-trajectory envelope")
+    cp.add_argument("--horizon", type=bounded(1e-3, 1000.0), default=63.0, metavar="S", help="span of the references [s]")
     cp.add_argument(
-        "--models-dir", metavar="DIR", help="folder of checkpoints for bare names (default: $SLUNGSIM_MODELS_DIR, else the shipped models)"
+        "--confidence", type=bounded(1e-9, 1 - 1e-12), default=0.999, metavar="X",
+        help="confidence of the Clopper-Pearson bound on the violation probability",
     )
-    cp.add_argument("--samples", type=int, default=32768, help="samples per set (default 32768)")
-    cp.add_argument("--lambda", dest="lam", type=float, default=0.5, help="contraction rate (default 0.5)")
-    cp.add_argument("--f-b", type=float, default=None, help="override the checkpoint's control bound")
-    cp.add_argument("--a", type=float, default=None, help="override the saturation factor")
-    cp.add_argument("--seed", type=int, default=0, help="seed of the certification stream")
-    cp.add_argument("--no-envelope", action="store_true", help="skip the reference-trajectory envelope")
-    cp.add_argument("--horizon", type=float, default=63.0, help="span of the references [s] (default 63)")
-    cp.add_argument(
-        "--confidence", type=float, default=0.999,
-        help="confidence of the Clopper-Pearson bound on the violation probability (default 0.999)",
-    )
-    cp.add_argument("--device", choices=DEVICES, default="cpu", help="where the conditions are evaluated (default cpu)")
+    cp.add_argument("--device", choices=DEVICES, default="cpu", help="where the conditions are evaluated")
     cp.add_argument(
         "--exact", action="store_true", help="evaluate every sample in float64 (slow) instead of screening in float32"
     )
-    cp.add_argument("--quiet", action="store_true", help="no progress bar")
-    cp.add_argument("--json", action="store_true", help="print the report as JSON (stdout; progress goes to stderr)")
-    cp.add_argument("--plot", metavar="F.png", help="histogram of the largest eigenvalues")
+    cp.add_argument("--plot", metavar="F.png", help="also draw a histogram of the largest eigenvalues")
+    cp.add_argument("--out", metavar="report.json", help="also write the report to this file (default: stdout only)")
+    add_json_arg(cp)
+    add_quiet_arg(cp)
     cp.set_defaults(func=cmd_certify)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from sim_core.ccm.train import TrainError, load_config, train
-
     from sim_core.ccm.device import DeviceError, select_device
+    from sim_core.ccm.train import TrainError, load_config, train
 
     overrides = {k[4:]: v for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
     try:
         cfg = load_config(args.config, overrides)
-        select_device(cfg.device)
+        select_device(cfg.device)  # before any work: a missing GPU is a usage error, up front
+    except (ValueError, DeviceError) as e:
+        raise UsageError(str(e)) from None
+    try:
         card = train(cfg, args.out, resume=args.resume, progress=not args.quiet)
-    except (ValueError, TrainError, OSError, DeviceError) as e:
-        return _fail("train", str(e))
     except KeyboardInterrupt:
-        return _fail("train", "interrupted; resume with --resume")
-    except Exception as e:  # a bug must still not dump a traceback on the user
-        return _fail("train", _unexpected(e))
+        raise KeyboardInterrupt("interrupted; resume with --resume") from None
+    except (TrainError, ValueError, OSError) as e:
+        raise Failure(str(e)) from None
     c = card.get("certification", {}).get("training_distribution")
-    summary = f"wrote {card['checkpoint']} (epoch {card['selected_epoch']}, {card['train_wall_s']:.0f} s)"
+    result = {"checkpoint": card["checkpoint"], "selected_epoch": card["selected_epoch"], "train_wall_s": round(card["train_wall_s"], 1)}
     if c:
-        summary += f"; held-out p1 {c['p1']:.4f} (lam {c['lam']}), p1 at 0 {c['p1_lam0']:.4f}, p2 {c['p2']:.4f}"
-    print(summary)
+        result.update(p1=c["p1"], p1_lam0=c["p1_lam0"], p2=c["p2"], lam=c["lam"])
+    if args.json:
+        print_result(result)
+        return 0
+    line = f"wrote {card['checkpoint']} (epoch {card['selected_epoch']}, {card['train_wall_s']:.0f} s)"
+    if c:
+        line += f"; held-out p1 {c['p1']:.4f} (lam {c['lam']}), p1 at 0 {c['p1_lam0']:.4f}, p2 {c['p2']:.4f}"
+    print(line)
     return 0
 
 
@@ -142,54 +164,45 @@ def _format(report: dict[str, Any]) -> str:
 def cmd_certify(args: argparse.Namespace) -> int:
     from sim_core.assets import checkpoint_path, models_dir
     from sim_core.ccm import certify as cert
-    from sim_core.ccm.checkpoint import CheckpointError, load_checkpoint
-    from sim_core.ccm.device import select_device
+    from sim_core.ccm.checkpoint import load_checkpoint
+    from sim_core.ccm.device import DeviceError, select_device
 
-    if args.samples < 1:
-        return _fail("certify", f"--samples must be positive (got {args.samples})")
-    if args.lam < 0:
-        return _fail("certify", f"--lambda must be >= 0 (got {args.lam})")
-    if args.horizon <= 0:
-        return _fail("certify", f"--horizon must be positive (got {args.horizon})")
-    if not 0.0 < args.confidence < 1.0:
-        return _fail("certify", f"--confidence must be strictly between 0 and 1 (got {args.confidence})")
     try:
         device = select_device(args.device)
         path = checkpoint_path(args.checkpoint, models_dir(args.models_dir))
-        model, info = load_checkpoint(path, f_b=args.f_b, a=args.a)
-        report = cert.certify(
-            model,
-            samples=args.samples,
-            lam=args.lam,
-            seed=args.seed,
-            envelope=not args.no_envelope,
-            horizon_s=args.horizon,
-            confidence=args.confidence,
-            exact=args.exact,
-            device=device,
-            progress=not args.quiet,
-        )
-        if args.plot:
-            cert.plot_histogram(report, args.plot)
-    except (CheckpointError, ValueError, OSError) as e:
-        return _fail("certify", str(e))
-    except Exception as e:
-        return _fail("certify", _unexpected(e))
+    except (DeviceError, FileNotFoundError, NotADirectoryError) as e:
+        raise UsageError(str(e)) from None
+    model, info = load_checkpoint(path, f_b=args.f_b, a=args.a)
+    report = cert.certify(
+        model,
+        samples=args.samples,
+        lam=args.lam,
+        seed=args.seed,
+        envelope=args.envelope,
+        horizon_s=args.horizon,
+        confidence=args.confidence,
+        exact=args.exact,
+        device=device,
+        progress=not args.quiet,
+    )
+    if args.plot:
+        cert.plot_histogram(report, args.plot)
     out = cert.public(report)
     out["checkpoint"] = {k: v for k, v in info.items() if k != "card"}
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json_line(out) + "\n")
     if args.json:
-        print(json.dumps(out, indent=2))
+        print_result(out)
     else:
         print(_format(out))
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="slungsim", description="N-CCM training and certification")
-    sub = parser.add_subparsers(dest="command", required=True)
-    add_parsers(sub)
-    args = parser.parse_args(argv)
-    return args.func(args)
+    parser = Parser(prog="slungsim", description="N-CCM training and certification")
+    add_parsers(parser.add_subparsers(dest="command", required=True, parser_class=Parser))
+    return run(parser, argv)
 
 
 if __name__ == "__main__":

@@ -100,17 +100,31 @@ class TrainConfig(BaseModel):
 
 
 def load_config(path: str | os.PathLike | None, overrides: dict[str, Any]) -> TrainConfig:
-    """Config from a JSON file (optional) with ``overrides`` on top; raises ValueError on bad input."""
+    """Config from a YAML (.yaml, .yml) or JSON file (optional) with ``overrides`` on top;
+    raises ValueError on bad input."""
     base: dict[str, Any] = {}
     if path is not None:
+        yaml_syntax = Path(path).suffix.lower() in (".yaml", ".yml")
         try:
-            base = json.loads(Path(path).read_text())
+            text = Path(path).read_text()
         except (OSError, UnicodeDecodeError) as e:
-            raise ValueError(f"{path}: cannot read config ({e.strerror or e})") from None
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
+            raise ValueError(f"{path}: cannot read config ({getattr(e, 'strerror', None) or e})") from None
+        if yaml_syntax:
+            import yaml
+
+            try:
+                base = yaml.safe_load(text)
+            except yaml.YAMLError as e:
+                mark = getattr(e, "problem_mark", None)
+                where = f" at line {mark.line + 1}" if mark is not None else ""
+                raise ValueError(f"{path}: not valid YAML ({getattr(e, 'problem', None) or type(e).__name__}{where})") from None
+        else:
+            try:
+                base = json.loads(text)
+            except json.JSONDecodeError as e:
+                raise ValueError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
         if not isinstance(base, dict):
-            raise ValueError(f"{path}: the config must be a JSON object")
+            raise ValueError(f"{path}: the config must be a {'YAML mapping' if yaml_syntax else 'JSON object'} of fields")
     try:
         return TrainConfig(**{**base, **overrides})
     except Exception as e:  # pydantic.ValidationError, flattened to one line

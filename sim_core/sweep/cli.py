@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import sys
-
 DESCRIPTION = """\
 Train one N-CCM checkpoint per trial with the settings the sweep document FILE (JSON or YAML)
 draws from its search space, stop poor trials early (ASHA on the validation p1 at
@@ -28,34 +25,34 @@ examples:
 
 
 def add_parser(sub) -> None:
-    import argparse
-
-    from sim_core.cli import _bounded
+    from sim_core.cli_base import RawDescriptionFormatter, add_json_arg, add_quiet_arg
+    from sim_core.cli_base import bounded as _bounded
 
     sp = sub.add_parser(
         "sweep",
         help="Ray Tune search over training settings, ranked by held-out certified p1",
         description=DESCRIPTION,
         epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=RawDescriptionFormatter,
     )
     sp.add_argument("file", metavar="FILE", help="sweep document (.json, .yaml, .yml); see sweeps/default.yaml")
     sp.add_argument("--out", metavar="DIR", help="folder for the results (created; default out/<the document's name>)")
-    sp.add_argument("--engine", choices=("local", "ray"), default="local", help="local: a Ray instance started here (default); ray: a running cluster")
+    sp.add_argument("--engine", choices=("local", "ray"), default="local", help="local: a Ray instance started here; ray: a running cluster")
     sp.add_argument("--address", metavar="ADDR", help="with --engine ray: 'auto' (default), 'HOST:PORT' or 'ray://HOST:PORT'")
     sp.add_argument("--workers", type=_bounded(1, 4096, int), metavar="N", help="with --engine local: CPUs of the Ray instance (default: all)")
     sp.add_argument(
         "--storage", metavar="PATH|URI",
         help="where Tune keeps results and checkpoints (default DIR/tune); a cluster of several nodes needs a folder all of them see, or a cloud URI",
     )
-    sp.add_argument("--quiet", action="store_true", help="no progress table")
+    add_json_arg(sp)
+    add_quiet_arg(sp, "progress table")
     sp.set_defaults(func=cmd_sweep)
 
 
 def cmd_sweep(args) -> int:
     from pathlib import Path
 
-    from sim_core.cli import UsageError
+    from sim_core.cli_base import Failure, UsageError, print_result
     from sim_core.sweep import ClusterError, SweepError, load, run_sweep
     from sim_core.sweep.cluster import parse_address
 
@@ -78,8 +75,7 @@ def cmd_sweep(args) -> int:
     line = {k: res[k] for k in ("trials", "certified", "stopped_early", "errors", "wall_s")}
     line["out"] = str(out)
     line["best"] = res.get("best")
-    print(json.dumps(line))
+    print_result(line)
     if "best" not in res:
-        print(f"slungsim sweep: no trial finished, so none was certified; see {out / 'trials.csv'}", file=sys.stderr)
-        return 1
+        raise Failure(f"no trial finished, so none was certified; see {out / 'trials.csv'}")
     return 0
