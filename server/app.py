@@ -19,6 +19,7 @@ import uvicorn
 import viser
 
 from sim_core import assets
+from sim_core.cli_base import EXIT_USAGE, error_line
 from sim_core.params import preset as make_preset
 
 from server import checkpoints as ckpt
@@ -197,8 +198,8 @@ def serve(*, compile: bool = True, **options) -> int:
         for key in ("api_port", "viser_port"):
             _check_free(host, options[key])
     except OSError as e:
-        print(f"slungsim serve: {e}", file=sys.stderr)
-        return 2
+        print(error_line("slungsim serve", str(e)), file=sys.stderr)
+        return EXIT_USAGE
     if compile:
         print(
             "slungsim: building the compiled step (about 35 s the first time, a few seconds from the cache;"
@@ -209,8 +210,8 @@ def serve(*, compile: bool = True, **options) -> int:
         svc = Service(**options)
         svc.start()
     except (OSError, ValueError, LookupError, RuntimeError) as e:  # CheckpointError is a ValueError
-        print(f"slungsim serve: {e}", file=sys.stderr)
-        return 2
+        print(error_line("slungsim serve", str(e)), file=sys.stderr)
+        return EXIT_USAGE
     priority.freeze_startup_objects()
     deadline = time.monotonic() + 2.0  # the sim thread says how it is scheduled at its first publish
     while svc.runner.latest.status.scheduling.endswith("(not started)") and time.monotonic() < deadline:
