@@ -62,7 +62,8 @@ def outside_paths(text: str) -> list[tuple[int, str]]:
 
 _DEV_TALK = re.compile(
     r"\bsessions?\b|\btoday\b|\bquieter day\b|\bthis machine\b|\bthe issue\b"
-    r"|\bSPEC\b|\bthe spec(?:ification)?\b",
+    r"|\bSPEC\b|\bthe spec(?:ification)?\b"
+    r"|\bthis branch\b|\bat the commit\b|\bnot shipped\b",
     re.IGNORECASE,
 )
 _SPEC_CASE = re.compile(r"\bspec\b")  # lower-case "spec" alone is an ordinary word in a string
@@ -205,6 +206,9 @@ def test_outside_path_rule_spares_legitimate_paths(text):
         "the independent check quoted in the issue",
         "x* by RK4 of k* (SPEC) or exact flat",
         "as the specification says",
+        "**after** is this branch: trace bodies",
+        "run once before, at the commit that added the section",
+        "timing scripts around the named functions, not shipped",
     ],
 )
 def test_dev_talk_rule_fires(text):
