@@ -25,7 +25,7 @@ torch.set_num_threads(2)
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("--checkpoint", default=None, help="checkpoint (default: models/ccm_default.pt)")
 ap.add_argument("--samples", type=int, default=32768, help="samples (default 32768, as certify)")
-ap.add_argument("--lam", type=float, default=0.5, help="contraction rate (default 0.5)")
+ap.add_argument("--lambda", dest="lam", type=float, default=0.5, help="contraction rate (default 0.5)")
 ap.add_argument("--seed", type=int, default=0, help="certify stream seed (default 0)")
 args = ap.parse_args()
 if not 16 <= args.samples <= 1_048_576:
