@@ -167,6 +167,7 @@ def test_leaving_the_domain_is_a_row_not_a_failure():
     assert out["bands"]["a"].table()["flying_fraction"][-1] == 0.0
 
 
+@pytest.mark.slow
 def test_the_command_fails_when_flights_leave_the_domain(tmp_path, capsys):
     from sim_core.cli_base import EXIT_LEFT_DOMAIN
     from slungsim.cli import main

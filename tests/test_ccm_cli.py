@@ -250,3 +250,15 @@ def test_uref_half_sets_the_training_k_star_box_and_leaves_the_envelope_alone():
     assert float((val.u_ref[:3072] - hover).abs().max()) <= UREF_HALF  # validation: the certified box
     with pytest.raises(ValueError, match="uref_half"):
         train_mod.load_config(None, {"uref_half": 0})
+
+
+def test_the_config_may_be_yaml(tmp_path, capsys):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("# a training config\nepochs: 3\nlam: 0.75\nuref_half: 3.6\n")
+    got = train_mod.load_config(cfg, {"epochs": "5"})
+    assert (got.epochs, got.lam, got.uref_half) == (5, 0.75, 3.6)  # the flag overrides the file
+    (tmp_path / "bad.yaml").write_text("epochs: [1, 2\n")
+    (tmp_path / "list.yml").write_text("- 1\n- 2\n")
+    for name, fragment in (("bad.yaml", "not valid YAML"), ("list.yml", "YAML mapping")):
+        assert cli.main(["train", "--config", str(tmp_path / name), "--out", str(tmp_path / "m.pt")]) == 2
+        assert fragment in _one_line_error(capsys)
