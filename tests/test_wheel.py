@@ -40,6 +40,9 @@ def installed(tmp_path_factory) -> Path:
     assert {f"slungsim/scenarios/{p.name}" for p in (REPO / "scenarios").glob("*.yaml")} <= set(names)
     assert {f"slungsim/campaigns/{p.name}" for p in (REPO / "campaigns").glob("*.yaml")} <= set(names)
     assert not [n for n in names if n.startswith("tests/")]
+    # the license and the NOTICE that names the authors' checkpoint it carries travel with it
+    assert {"slungsim-0.1.0.dist-info/licenses/LICENSE", "slungsim-0.1.0.dist-info/licenses/NOTICE"} <= set(names)
+    assert "slungsim/models/acc2026_authors.pt" in names
     venv = root / "venv"
     _run([sys.executable, "-m", "venv", "--without-pip", venv], cwd=root)
     _run([sys.executable, "-m", "pip", "--python", venv / "bin" / "python", "install", "-q", "--no-deps", wheel], cwd=root)
