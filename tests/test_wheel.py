@@ -41,7 +41,7 @@ def installed(tmp_path_factory) -> Path:
     assert {f"slungsim/campaigns/{p.name}" for p in (REPO / "campaigns").glob("*.yaml")} <= set(names)
     assert not [n for n in names if n.startswith("tests/")]
     # the license and the NOTICE that names the authors' checkpoint it carries travel with it
-    assert {"slungsim-0.1.0.dist-info/licenses/LICENSE", "slungsim-0.1.0.dist-info/licenses/NOTICE"} <= set(names)
+    assert {n.rsplit("/", 1)[1] for n in names if ".dist-info/licenses/" in n} == {"LICENSE", "NOTICE"}
     assert "slungsim/models/acc2026_authors.pt" in names
     venv = root / "venv"
     _run([sys.executable, "-m", "venv", "--without-pip", venv], cwd=root)
