@@ -35,9 +35,9 @@ EXIT_CODES = {
 class UsageError(Exception):
     """Bad options or an invalid input document; exit code 2."""
 
-    def __init__(self, message: str, *, prog: str | None = None) -> None:
+    def __init__(self, message: str, *, prog: str | None = None, parser_error: bool = False) -> None:
         super().__init__(message)
-        self.prog = prog
+        self.prog, self.parser_error = prog, parser_error
 
 
 class Failure(Exception):
@@ -76,7 +76,7 @@ class Parser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
     def error(self, message: str):
-        raise UsageError(f"{message} (see {self.prog} --help)", prog=self.prog)
+        raise UsageError(message, prog=self.prog, parser_error=True)
 
 
 def bounded(lo: float, hi: float, kind=float):
@@ -145,7 +145,11 @@ def run(parser: Parser, argv: list[str] | None, *, prepare: Callable | None = No
             prepare(args)
         return int(args.func(args) or 0)
     except UsageError as e:
-        print(error_line(e.prog or prog, str(e)), file=sys.stderr)
+        where = e.prog or prog
+        if where == parser.prog:  # argparse reports unknown options at the top: name the command
+            where = next((f"{parser.prog} {a}" for a in (argv if argv is not None else sys.argv[1:]) if a in _commands(parser)), where)
+        hint = f" (see {where} --help)" if e.parser_error else ""
+        print(error_line(where, f"{e}{hint}"), file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt as e:
         print(error_line(prog, str(e) or "interrupted"), file=sys.stderr)
@@ -155,6 +159,10 @@ def run(parser: Parser, argv: list[str] | None, *, prepare: Callable | None = No
             raise
         print(error_line(prog, failure_message(e)), file=sys.stderr)
         return EXIT_FAILURE
+
+
+def _commands(parser: argparse.ArgumentParser) -> set[str]:
+    return {c for a in parser._actions if isinstance(a, argparse._SubParsersAction) for c in a.choices}
 
 
 def failure_message(e: Exception) -> str:

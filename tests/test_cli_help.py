@@ -131,6 +131,7 @@ def test_version(capsys):
     [
         (["simulate"], "slungsim simulate", "the following arguments are required: --out"),
         (["no-such-command"], "slungsim", "invalid choice"),
+        (["campaign", "c.yaml", "--out", "o", "--device", "cuda"], "slungsim campaign", "unrecognized arguments: --device cuda"),
         (["certify", "ccm_default.pt", "--samples", "0"], "slungsim certify", "argument --samples: 0 is outside"),
         (["certify", "no_such_checkpoint.pt"], "slungsim certify", "no_such_checkpoint"),
         (["train", "--out", "m.pt", "--epochs", "zero"], "slungsim train", "epochs"),
