@@ -126,6 +126,28 @@ def _plant_value(text: str):
     return text
 
 
+def _load_controller(args, params):
+    """(the N-CCM's CCMModel or None, the Controller to fly) for --controller and --checkpoint."""
+    from sim_core.controllers import CCMController, make_controller, parse_spec
+
+    try:
+        kind, arg = parse_spec(args.controller)
+    except ValueError as e:
+        raise UsageError(f"--controller: {e}") from None
+    if kind != "ccm" and args.checkpoint:
+        raise UsageError(f"--checkpoint: the {kind} controller has no checkpoint (--controller ccm or ccm:NAME flies one)")
+    if kind == "ccm":
+        if arg and args.checkpoint:
+            raise UsageError("--checkpoint: already named by --controller ccm:NAME; give it once")
+        args.checkpoint = arg or args.checkpoint
+        model, _ = _load_model(args)
+        return model, CCMController(model)
+    try:
+        return None, make_controller(args.controller, params=params, models_dir=args.models_dir)
+    except (ValueError, RuntimeError) as e:
+        raise UsageError(f"--controller: {e}") from None
+
+
 def _load_model(args):
     from sim_core.ccm.checkpoint import load_checkpoint
 
@@ -163,7 +185,7 @@ def summarize(tr: dict, steps_per_s: float, alive, reasons) -> dict:
 # what a scenario file decides; with --scenario these options are refused, not ignored
 _SCENARIO_OWNS = (
     "trajectory", "dt", "preset", "checkpoint", "seed", "ude", "attitude", "disturbance", "noise_std",
-    "noise_uniform", "no_noise", "noise_off_at", "x0", "batch", "reference", "network_dtype", "plant",
+    "noise_uniform", "no_noise", "noise_off_at", "x0", "batch", "reference", "network_dtype", "plant", "controller",
 )
 
 
@@ -195,11 +217,15 @@ def _run_scenario(args):
 
 
 def _scenario_certificate(tr: dict, sc, folder: str | None) -> dict:
-    """The certificate along a scenario's run, each stretch with the checkpoint flown in it."""
+    """The certificate along a scenario's run, each stretch with the checkpoint flown in it; none
+    where another controller flies (no contraction certificate applies to it)."""
     from sim_core.ccm.checkpoint import load_checkpoint
+    from sim_core.controllers import kind_of
     from sim_core.run import certificate_signals
-    from sim_core.scenario import SwapCheckpoint
+    from sim_core.scenario import SetController, SwapCheckpoint
 
+    if kind_of(sc.controller) != "ccm" or any(isinstance(e, SetController) for e in sc.events):
+        return {}
     params = sc.params()
     swaps = [(round(e.at / params.dt), e.name) for e in sc.events if isinstance(e, SwapCheckpoint)]
     bounds = [(0, sc.checkpoint)] + swaps + [(len(tr["t"]), None)]
@@ -224,14 +250,14 @@ def cmd_simulate(args) -> int:
         traces, params, meta, title, sc = _run_scenario(args)
     else:
         params = build_params(args)
-        model, _ = _load_model(args)
+        model, controller = _load_controller(args, params)
         x0 = _load_x0(args.x0)
         t0 = time.perf_counter()
         traces = simulate(
-            args.trajectory, duration=63.0 if args.duration is None else args.duration, params=params, checkpoint=model,
+            args.trajectory, duration=63.0 if args.duration is None else args.duration, params=params, controller=controller,
             batch=args.batch, x0=x0, seed=args.seed, reference=args.reference, progress=not args.quiet,
         )
-        meta, title = params.model_dump(), f"{args.trajectory}, preset {args.preset}"
+        meta, title = {**params.model_dump(), "controller": args.controller}, f"{args.trajectory}, preset {args.preset}, {args.controller}"
     rate = traces.count / (time.perf_counter() - t0)
     tr = traces.to_npz_dict()
     cert = {}
@@ -240,7 +266,7 @@ def cmd_simulate(args) -> int:
 
         if args.scenario:
             cert = _scenario_certificate(tr, sc, args.models_dir)
-        else:
+        elif model is not None:
             cert = certificate_signals(tr, model, params, trajectory=args.trajectory, reference=args.reference)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(args.out, **tr, **cert, alive=traces.alive.numpy(), meta=json.dumps(meta))
@@ -402,6 +428,12 @@ def add_parsers(sub) -> None:
     sp.add_argument("--duration", type=_bounded(0.01, 3600.0), default=None, help="seconds (default 63; with --scenario: cut it short)")
     sp.add_argument("--dt", type=_bounded(1e-4, 0.05), default=0.01, help="step [s] (default 0.01)")
     _add_sim_args(sp)
+    sp.add_argument(
+        "--controller",
+        default="ccm",
+        metavar="KIND",
+        help="what flies the drones: ccm (the N-CCM of --checkpoint), ccm:NAME, lqr (hover LQR) or geometric (Lee et al. 2013); the UDE and the attitude loop work with each (default: ccm)",
+    )
     sp.add_argument("--ude", action=argparse.BooleanOptionalAction, default=True, help="UDE compensation (default on)")
     sp.add_argument("--attitude", action=argparse.BooleanOptionalAction, default=True, help="attitude loop (default on)")
     sp.add_argument("--disturbance", type=lambda s: _floats(s, 12, "--disturbance"), metavar="N,N,...(12)", help="constant delta [N] (default: the paper's delta_c)")

@@ -2,7 +2,8 @@
 
 It owns the run's state (``LoopState``), the reference stream, the disturbance set and the
 controller, checks the model's domain after every step and records traces. The server and the
-CLI only call ``step``, ``run``, ``reset``, ``set_ude``, ``set_model`` and ``snapshot``.
+CLI only call ``step``, ``run``, ``reset``, ``set_ude``, ``set_model``, ``set_controller`` and
+``snapshot``.
 """
 
 from __future__ import annotations
@@ -14,11 +15,12 @@ import torch
 
 from sim_core import dynamics, ude
 from sim_core.ccm.model import CCMModel
+from sim_core.controllers import CCMController, Controller
 from sim_core.disturbance import DisturbanceSet
 from sim_core.params import SimParams
 from sim_core.reference import ReferenceMode, ReferenceStream
 from sim_core.state import N_STATE
-from sim_core.step import Stepper, StepOut
+from sim_core.step import Flown, Stepper, StepOut
 
 
 @dataclass
@@ -64,6 +66,7 @@ def _level(B: int) -> tuple[torch.Tensor, torch.Tensor]:
 class ClosedLoop:
     """B closed-loop scenarios on one reference trajectory.
 
+    controller: a ``CCMModel`` (the N-CCM of a checkpoint) or any ``sim_core.controllers.Controller``.
     x0: (B, 18) or (18,) initial state; default is the reference's initial state.
     compile: run the step through ``torch.compile`` (faster per step, ~30 s to build once).
     """
@@ -71,7 +74,7 @@ class ClosedLoop:
     def __init__(
         self,
         params: SimParams,
-        model: CCMModel,
+        controller: CCMModel | Controller,
         *,
         trajectory: str = "figure8",
         batch: int = 1,
@@ -85,7 +88,7 @@ class ClosedLoop:
         self.model: CCMModel | None = None
         self.stepper = Stepper(params, integrate_reference=reference_mode == "rk4")
         self._core = _compiled(self.stepper) if compile else self.stepper
-        self.set_model(model)
+        self.set_controller(controller)
         self.trajectory = trajectory
         self.reference_mode = reference_mode
         self.seed = seed
@@ -146,10 +149,34 @@ class ClosedLoop:
         if getattr(self, "model", None) is None:
             self.model = CCMModel(f_b=c.f_b, a=c.a).to(getattr(torch, c.network_dtype))
             self.model.requires_grad_(False)
+            self._ccm = CCMController(self.model)
         with torch.no_grad():
             for name in ("model_u_w1", "model_u_w2"):
                 for dst, src in zip(getattr(self.model, name).parameters(), getattr(model, name).parameters()):
                     dst.copy_(src)
+        self._fly(self._ccm)
+
+    def set_controller(self, controller: CCMModel | Controller) -> None:
+        """Fly ``controller`` from the next step: a ``CCMModel`` (or a ``CCMController``) goes
+        through ``set_model``; any other ``Controller`` is flown as it is."""
+        if isinstance(controller, CCMController):
+            controller = controller.model
+        if isinstance(controller, CCMModel):
+            self.set_model(controller)
+        elif callable(controller):
+            self._fly(controller)
+        else:
+            raise TypeError(f"controller: expected a CCMModel or a Controller, got {type(controller).__name__}")
+
+    def _fly(self, controller: Controller) -> None:
+        """A compiled loop keeps one compiled step per controller object: the step's guards do
+        not tell two controllers apart (``_keep_guards``), so each gets its own graph."""
+        self.controller = controller
+        if self.compiled:
+            cores = self.__dict__.setdefault("_cores", {})
+            if id(controller) not in cores:  # the object is kept, so its id stays its own
+                cores[id(controller)] = (controller, self._core if not cores else _compiled(self.stepper))
+            self._core = cores[id(controller)][1]
 
     def set_ude(self, enabled: bool) -> None:
         self.ude_enabled = bool(enabled)
@@ -173,7 +200,7 @@ class ClosedLoop:
             # the integral form's constant: delta_hat_T starts at 0, not at lambda_T p(0)
             est = ude.UDEState(est.delta_hat, ude.momentum(s.x, p.physical), est.delta_T_hat)
         out: StepOut = self._core(
-            self.model.feedback, s.alive, s.x, s.q, s.w, s.R_hist, est.delta_hat, est.integral, est.delta_T_hat,
+            Flown(self.controller, torch.tensor(s.t, dtype=torch.float64)), s.alive, s.x, s.q, s.w, s.R_hist, est.delta_hat, est.integral, est.delta_T_hat,
             x_ref, self.reference.stage_feedforward(s.i), delta, self._gates(s.i),
         )
         if out.x_ref_next is not None:

@@ -17,6 +17,7 @@ from sim_core import assets
 from sim_core.ccm.checkpoint import load_checkpoint
 from sim_core.ccm.model import CCMModel
 from sim_core.closed_loop import ClosedLoop
+from sim_core.controllers import Controller, make_controller
 from sim_core.params import PlantParams, SimParams, preset, with_plant
 from sim_core.reference import ReferenceMode
 from sim_core.traces import Traces
@@ -38,6 +39,7 @@ def simulate(
     duration: float = 63.0,
     params: SimParams | str = "paper",
     checkpoint: CCMModel | str | os.PathLike | None = None,
+    controller: str | Controller | None = None,
     models_dir: str | os.PathLike | None = None,
     ude: bool | None = None,
     attitude: bool | None = None,
@@ -54,6 +56,8 @@ def simulate(
     params: a ``SimParams`` or a preset name (``paper``, ``acc2026-code``).
     checkpoint: a loaded model, a checkpoint file, a name in the models folder, or None for
         the folder's default (``ccm_default.pt``).
+    controller: what flies instead of the checkpoint's N-CCM: a spec (``lqr``, ``geometric``,
+        ``ccm:NAME``, a registered name) or any ``sim_core.controllers.Controller`` object.
     ude, attitude: switch the UDE / the attitude loop (None keeps the preset's setting).
     plant: the flown plant's overrides, e.g. ``{"physical": {"m_p": 1.69}}`` (``PlantParams``);
         the controller, reference and UDE keep the preset's model.
@@ -63,7 +67,11 @@ def simulate(
     """
     p = preset(params) if isinstance(params, str) else params
     p = with_plant(with_switches(p, ude=ude, attitude=attitude), plant)
-    if isinstance(checkpoint, CCMModel):
+    if controller is not None:
+        if checkpoint is not None:
+            raise ValueError("give checkpoint or controller, not both (controller 'ccm:NAME' names a checkpoint)")
+        model = make_controller(controller, params=p, models_dir=models_dir)
+    elif isinstance(checkpoint, CCMModel):
         model = checkpoint
     else:
         model, _ = load_checkpoint(assets.checkpoint_path(checkpoint, assets.models_dir(models_dir)))

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Annotated, Literal, Union
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from sim_core import assets
 from sim_core.disturbance import AnyDisturbance
@@ -74,6 +74,17 @@ class SwapCheckpoint(_Event):
     name: Annotated[str, Field(min_length=1, max_length=255)]
 
 
+class SetController(_Event):
+    """Fly another controller from here on (``sim_core.controllers``): ``ccm``, ``ccm:NAME``,
+    ``lqr``, ``geometric`` or a registered name. The flight's state, the UDE's estimates and the
+    attitude loop carry over."""
+
+    action: Literal["controller"] = "controller"
+    controller: Annotated[str, Field(min_length=1, max_length=255)]
+
+    _known = field_validator("controller")(classmethod(lambda cls, v: _spec(v)))
+
+
 class Pause(_Event):
     """A marker only: a live run may pause here, a headless run notes it and flies on."""
 
@@ -81,7 +92,9 @@ class Pause(_Event):
     note: str = Field("", max_length=500)
 
 
-Event = Annotated[Union[AddDisturbance, RemoveDisturbance, SetUDE, SetNoise, SwapCheckpoint, Pause], Field(discriminator="action")]
+Event = Annotated[
+    Union[AddDisturbance, RemoveDisturbance, SetUDE, SetNoise, SwapCheckpoint, SetController, Pause], Field(discriminator="action")
+]
 
 
 class InitialState(_Doc):
@@ -107,12 +120,17 @@ class Scenario(_Doc):
     seed: int = Field(0, ge=0, le=2**31 - 1)
     duration: float = Field(gt=0, le=MAX_DURATION_S, description="sim time flown [s]")
     checkpoint: str | None = Field(None, max_length=255, description="name in the models folder; None: the default")
+    controller: str | None = Field(
+        None, max_length=255, description="ccm, ccm:NAME, lqr, geometric or a registered name; None or ccm: the N-CCM of ``checkpoint``"
+    )
     ude: bool | None = Field(None, description="UDE at the start; None: the preset's")
     noise: bool = Field(True, description="the preset's noise at the start")
     reference: Literal["rk4", "flat"] = "rk4"
     initial: InitialState | None = None
     plant: PlantParams | None = None
     events: list[Event] = Field(default_factory=list, max_length=MAX_EVENTS)
+
+    _known = field_validator("controller")(classmethod(lambda cls, v: v if v is None else _spec(v)))
 
     @model_validator(mode="after")
     def _timeline(self):
@@ -140,6 +158,13 @@ class Scenario(_Doc):
     def timeline(self, dt: float) -> list[tuple[int, Event]]:
         """(step index, event) in the order they apply; a stable sort keeps same-time events in document order."""
         return sorted(((round(ev.at / dt), ev) for ev in self.events), key=lambda ie: ie[0])
+
+
+def _spec(v: str) -> str:
+    from sim_core.controllers import parse_spec
+
+    parse_spec(v)
+    return v
 
 
 class _FieldError(ValueError):
@@ -195,6 +220,7 @@ class EventContext:
     models_dir: Path | None = None
     ids: dict[str, int] = field(default_factory=dict)
     models: dict[str, object] = field(default_factory=dict)  # name -> CCMModel, loaded once
+    controllers: dict[str, object] = field(default_factory=dict)  # spec -> Controller, built once
     files: dict[str, tuple[str, str]] = field(default_factory=dict)  # name -> (file name, sha256)
 
     def model(self, name: str | None):
@@ -207,6 +233,18 @@ class EventContext:
             self.models[key], info = load_checkpoint(path)
             self.files[key] = (path.name, info["sha256"])
         return self.models[key]
+
+    def controller(self, spec: str | None, params: SimParams, checkpoint: str | None = None):
+        """The controller a spec means (None or ``ccm``: the N-CCM of ``checkpoint``), built once;
+        an N-CCM's checkpoint is loaded through ``model``, so a recording names its file."""
+        from sim_core.controllers import make_controller, parse_spec
+
+        kind, arg = parse_spec(spec or "ccm")
+        if kind == "ccm":
+            return self.model(arg if arg is not None else checkpoint)
+        if spec not in self.controllers:
+            self.controllers[spec] = make_controller(spec, params=params, models_dir=self.models_dir)
+        return self.controllers[spec]
 
 
 def apply_event(loop, event, ctx: EventContext) -> str:
@@ -230,6 +268,9 @@ def apply_event(loop, event, ctx: EventContext) -> str:
     if isinstance(event, SwapCheckpoint):
         loop.set_model(ctx.model(event.name))
         return f"checkpoint {event.name}"
+    if isinstance(event, SetController):
+        loop.set_controller(ctx.controller(event.controller, loop.params))
+        return f"controller {event.controller}"
     if isinstance(event, Pause):
         return f"pause {event.note}".rstrip()
     raise TypeError(f"not a scenario event: {type(event).__name__}")
@@ -257,18 +298,21 @@ def initial_state(sc: Scenario, params: SimParams) -> torch.Tensor | None:
 
 
 def build_loop(sc: Scenario, *, models_dir=None, compile: bool = False, params: SimParams | None = None):
-    """(ClosedLoop at t = 0, EventContext) for the scenario; every checkpoint it names is loaded
-    first, so a missing one fails before anything flies. Raises ScenarioError."""
+    """(ClosedLoop at t = 0, EventContext) for the scenario; every checkpoint and controller it
+    names is loaded first, so a missing one fails before anything flies. Raises ScenarioError."""
     from sim_core.closed_loop import ClosedLoop
 
     p = params if params is not None else sc.params()
     ctx = EventContext(models_dir=assets.models_dir(models_dir))
     try:
-        model = ctx.model(sc.checkpoint)
+        ctx.model(sc.checkpoint)  # loaded whatever flies first: a recording names the default's file
+        model = ctx.controller(sc.controller, p, sc.checkpoint)
         for ev in sc.events:
             if isinstance(ev, SwapCheckpoint):
                 ctx.model(ev.name)
-    except (FileNotFoundError, ValueError) as e:
+            elif isinstance(ev, SetController):
+                ctx.controller(ev.controller, p)
+    except (FileNotFoundError, ValueError, RuntimeError) as e:
         raise ScenarioError(str(e).splitlines()[0]) from None
     try:
         loop = ClosedLoop(p, model, trajectory=sc.trajectory, x0=initial_state(sc, p), seed=sc.seed, reference_mode=sc.reference, compile=compile)

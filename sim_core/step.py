@@ -27,18 +27,24 @@ call per step, not two.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import torch
 
 from sim_core import attitude as att
 from sim_core import dynamics, ude
+from sim_core.controllers import Controller
 from sim_core.integrate import rk4
 from sim_core.params import SimParams
 from sim_core.reference import reference_step
 from sim_core.state import per_drone
 
-Controller = Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None], torch.Tensor]
+
+class Flown(NamedTuple):
+    """The controller a step flies (``sim_core.controllers.Controller``) and the step's start time t_i ()."""
+
+    controller: Controller
+    t: torch.Tensor
 
 
 class StepOut(NamedTuple):
@@ -53,7 +59,7 @@ class StepOut(NamedTuple):
     delta_hat: torch.Tensor  # UDE state after the step
     integral: torch.Tensor
     delta_T_hat: torch.Tensor
-    zeta_nn: torch.Tensor  # (B, 9) N-CCM output
+    zeta_nn: torch.Tensor  # (B, 9) the controller's command (the N-CCM's output), before the UDE's
     zeta_cmd: torch.Tensor  # (B, 9) zeta_c = zeta_nn + f_delta
     zeta_applied: torch.Tensor  # (B, 9) force after the attitude loop (first stage)
     ude_perp_hat: torch.Tensor  # (B, 3, 3)
@@ -63,9 +69,9 @@ class StepOut(NamedTuple):
 
 
 class Stepper:
-    """The step arithmetic for one ``SimParams``; ``feedback(x, x_ref, error)`` is the
-    controller's saturated feedback (B, 9). ``integrate_reference``: also return x*_{i+1} by
-    RK4 of the undisturbed model (off for the exact flat reference, which needs no integration).
+    """The step arithmetic for one ``SimParams``; ``control`` (a ``Flown``) names the controller,
+    whose command (B, 9) the UDE's compensation is added to. ``integrate_reference``: also
+    return x*_{i+1} by RK4 of the undisturbed model (off for the exact flat reference, which needs no integration).
     """
 
     def __init__(self, params: SimParams, *, integrate_reference: bool = True) -> None:
@@ -86,7 +92,7 @@ class Stepper:
         self.J_plant_inv = torch.linalg.inv(self.J_plant)
         self._mass_mismatch = Pp.m_q != P.m_q or Pp.g != P.g
 
-    def __call__(self, feedback: Controller, alive, x, q, w, R_hist, dh, integ, dT, x_ref, k_stages, delta, gates) -> StepOut:
+    def __call__(self, control: Flown, alive, x, q, w, R_hist, dh, integ, dT, x_ref, k_stages, delta, gates) -> StepOut:
         p, P, dt = self.p, self.p.physical, self.p.dt
         x_ref_next = None if self._ref_step is None else self._ref_step(x_ref.unsqueeze(0), k_stages)[0]
         x_ref, k_ref = x_ref.expand_as(x), k_stages[0].expand(x.shape[0], -1)
@@ -94,9 +100,9 @@ class Stepper:
         lvec = dynamics.cable_vectors(x, P)
         comp = ude.compensation(est, lvec, P, p.ude) * gates[0]
         if p.attitude.staging == "per-stage":
-            x_new, q_new, w_new, R_d, k1, zeta_nn, zeta_c, applied = self._per_stage(feedback, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates)
+            x_new, q_new, w_new, R_d, k1, zeta_nn, zeta_c, applied = self._per_stage(control, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates)
         else:
-            x_new, q_new, w_new, R_d, k1, zeta_nn, zeta_c, applied = self._zoh(feedback, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates)
+            x_new, q_new, w_new, R_d, k1, zeta_nn, zeta_c, applied = self._zoh(control, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates)
         upd = ude.update(est, x, k1, applied, P, p.ude, dt)
         on = gates[1] > 0
         est = ude.UDEState(
@@ -151,10 +157,10 @@ class Stepper:
         a = self.p.attitude
         return att.agas_torque(R, w, R_d, w_d, wdot_d, self.J, a.b_r, a.b_omega)
 
-    def _zoh(self, feedback, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates):
+    def _zoh(self, control, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates):
         p, dt = self.p, self.p.dt
         P, a = self.plant, p.attitude
-        zeta_nn = feedback(x, x_ref, None) + k_ref
+        zeta_nn = control.controller(x, x_ref, k_ref, control.t)
         zeta_c = zeta_nn + comp
         if not a.enabled:
             zeta_p = self._plant_force(zeta_c)
@@ -185,7 +191,7 @@ class Stepper:
         x_new, q_new, w_new = (y + dt * (b1 + 2 * b2 + 2 * b3 + b4) / 6 for y, b1, b2, b3, b4 in zip(y0, k1, k2, k3, k4))
         return x_new, q_new, w_new, R_d, k1[0], zeta_nn, zeta_c, first_applied[0]
 
-    def _per_stage(self, feedback, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates):
+    def _per_stage(self, control, x, q, w, R_hist, x_ref, k_ref, comp, delta, gates):
         p, dt = self.p, self.p.dt
         P, a = self.plant, p.attitude
         e = x - x_ref
@@ -193,9 +199,9 @@ class Stepper:
 
         def stage(xs, c=0.0):
             if p.controller.error_hold:
-                zeta_nn = feedback(xs, xs - e, e) + k_ref
+                zeta_nn = control.controller(xs, xs - e, k_ref, control.t, e)
             else:
-                zeta_nn = feedback(xs, x_ref, None) + k_ref
+                zeta_nn = control.controller(xs, x_ref, k_ref, control.t)
             zeta_c = zeta_nn + comp
             if a.enabled:
                 R_d, f, w_d, wdot_d = self._command(zeta_c, R_hist, gates)

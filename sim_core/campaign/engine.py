@@ -53,6 +53,24 @@ def _model(path: str):
     return _MODELS[path]
 
 
+_CONTROLLERS: dict[tuple, object] = {}
+
+
+def arm_controller(c: Campaign, arm_index: int, models_dir: str | None = None):
+    """What the arm flies: the N-CCM's ``CCMModel`` (of its checkpoint), or another controller
+    built by ``sim_core.controllers.make_controller`` for the arm's model, once per process."""
+    arm = c.arms[arm_index]
+    if arm.certified:
+        return _model(str(c.checkpoint_of(arm, models_dir)))
+    from sim_core.controllers import make_controller
+
+    p = arm_params(c, arm_index)
+    key = (arm.controller, p.model_dump_json())
+    if key not in _CONTROLLERS:
+        _CONTROLLERS[key] = make_controller(arm.controller, params=p, models_dir=models_dir)
+    return _CONTROLLERS[key]
+
+
 class RowPlant:
     """The flown plant with one payload mass, drone mass and cable length per scenario ((B,)
     tensors, ``dynamics.per_row``); gravity and inertia are the model's."""
@@ -116,7 +134,7 @@ def run_shard(
     c: Campaign,
     arm_index: int,
     indices: np.ndarray,
-    bound: Bound,
+    bound: Bound | None,
     *,
     models_dir: str | None = None,
     device: str = "cpu",
@@ -137,7 +155,7 @@ def run_shard(
     if device != "cpu":
         raise ValueError(f"device {device!r}: only cpu is supported by the local campaign engine")
     p = arm_params(c, arm_index)
-    model = _model(str(c.checkpoint_of(c.arms[arm_index], models_dir)))
+    model = arm_controller(c, arm_index, models_dir)
     indices = np.asarray(indices, dtype=np.int64)
     n_real = len(indices)
     flown = np.concatenate([indices, np.repeat(indices[-1:], max(0, MIN_ROWS - n_real))])
@@ -191,7 +209,7 @@ def run_shard(
             sat = ((rec.zeta_nn - k_star).abs() >= SATURATION_LEVEL * f_b).any(-1)
             n_sat += live & sat
             last_out = torch.where(live & (err > tol), t, last_out)
-            gap = err - bound.at(t, e0_norm)
+            gap = err - bound.at(t, e0_norm) if bound is not None else err - math.inf
             excess = torch.where(live, torch.maximum(excess, gap), excess)
             outside |= live & (gap > 0)
             died = live & ~cl.state.alive
@@ -223,8 +241,9 @@ def run_shard(
         "left_domain": (~alive).numpy(),
         "left_at_s": t_dead.numpy(),
         "reason": np.array([r or "" for r in cl.state.reason], dtype=object),
-        "inside_bound": (~outside & alive).numpy(),
-        "bound_margin_m": (-excess).numpy(),
+        # no bound applies to an arm that is not contraction-certified
+        "inside_bound": (~outside & alive).numpy() if bound is not None else np.zeros(n, dtype=bool),
+        "bound_margin_m": (-excess).numpy() if bound is not None else np.full(n, math.nan),
     }
     rows = {k: v[:n_real] for k, v in rows.items()}
     return {"arm": arm_index, "rows": rows, "bands": bands.state()}

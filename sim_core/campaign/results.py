@@ -133,7 +133,8 @@ def summarize(c, rows: dict[str, np.ndarray], bound_info: dict, wall_s: float) -
         out["arms"][arm.name] = {
             "scenarios": int(m.sum()),
             "left_domain": int(left.sum()),
-            "inside_bound_fraction": float(rows["inside_bound"][m].mean()),
+            # None where no bound applies (the arm's controller is not contraction-certified)
+            "inside_bound_fraction": float(rows["inside_bound"][m].mean()) if bound_info[arm.name].get("applies", True) else None,
             "final_error_m": q(fin),
             "max_error_m": q(rows["max_error_m"][m]),
             "rms_error_m": q(rows["rms_error_m"][m]),

@@ -18,16 +18,21 @@ from sim_core.campaign import engine, results
 from sim_core.campaign.spec import Campaign
 
 
-def bounds(c: Campaign, *, models_dir=None) -> tuple[list[bound_mod.Bound], list[dict]]:
-    """The bound of each arm (its checkpoint's metric, its preset's lam)."""
+def bounds(c: Campaign, *, models_dir=None) -> tuple[list[bound_mod.Bound | None], list[dict]]:
+    """The bound of each arm (its checkpoint's metric, its preset's lam); None for an arm whose
+    controller is not contraction-certified (no bound applies to it)."""
     out, infos, cache = [], [], {}
     for a, arm in enumerate(c.arms):
+        if not arm.certified:
+            out.append(None)
+            infos.append({"controller": arm.controller, "applies": False, "note": f"no bound applies: {arm.kind} is not contraction-certified"})
+            continue
         path = str(c.checkpoint_of(arm, models_dir))
         if path not in cache:
             cache[path] = bound_mod.evaluate(c, engine._model(path), engine.arm_params(c, a))
         b, info = cache[path]
         out.append(b)
-        infos.append({"checkpoint": Path(path).name, **info})
+        infos.append({"controller": arm.controller or "ccm", "applies": True, "checkpoint": Path(path).name, **info})
     return out, infos
 
 
@@ -95,6 +100,8 @@ def run_campaign(
     summary["shard"] = shard
     curves = {}
     for arm, b in zip(c.arms, bl):
+        if b is None:
+            continue
         m = table["arm"] == arm.name
         curves[arm.name] = {
             "t": grid,

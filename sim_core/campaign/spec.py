@@ -151,6 +151,32 @@ class Arm(_Doc):
     ude: bool | None = None
     attitude: bool | None = None
     checkpoint: str | None = Field(None, max_length=200, description="a name in the models folder or a path")
+    controller: str | None = Field(
+        None,
+        max_length=255,
+        description="ccm, ccm:NAME, lqr, geometric or a registered name; None or ccm: the N-CCM of the checkpoint",
+    )
+
+    @field_validator("controller")
+    @classmethod
+    def _known(cls, v):
+        if v is not None:
+            from sim_core.controllers import parse_spec
+
+            parse_spec(v)
+        return v
+
+    @property
+    def kind(self) -> str:
+        """The controller's kind: ccm, lqr, geometric or a registered name."""
+        from sim_core.controllers import kind_of
+
+        return kind_of(self.controller)
+
+    @property
+    def certified(self) -> bool:
+        """Whether the arm flies a contraction-certified law (the N-CCM), whose bound applies."""
+        return self.kind == "ccm"
 
 
 class Campaign(_Doc):
@@ -185,7 +211,13 @@ class Campaign(_Doc):
         folder = (info.context or {}).get("models_dir")
         folder = assets.models_dir(folder)
         for k, arm in enumerate(self.arms):
-            name = arm.checkpoint or self.checkpoint
+            if arm.kind != "ccm":
+                if arm.checkpoint:
+                    raise ValueError(f"arms.{k}.checkpoint: the {arm.kind} controller has no checkpoint")
+                continue
+            if arm.controller and ":" in arm.controller and arm.checkpoint:
+                raise ValueError(f"arms.{k}.checkpoint: already named by controller {arm.controller!r}; give it once")
+            name = self.ccm_checkpoint(arm)
             try:
                 path = assets.checkpoint_path(name, folder)
             except FileNotFoundError as e:
@@ -198,8 +230,13 @@ class Campaign(_Doc):
             raise ValueError("scenarios x arms x steps exceeds 1e11 scenario-steps")
         return self
 
+    def ccm_checkpoint(self, arm: Arm) -> str | None:
+        """The checkpoint an N-CCM arm names (ccm:NAME, its checkpoint, the campaign's)."""
+        spec = arm.controller or ""
+        return spec.partition(":")[2] or arm.checkpoint or self.checkpoint
+
     def checkpoint_of(self, arm: Arm, models_dir: str | os.PathLike | None = None) -> Path:
-        return assets.checkpoint_path(arm.checkpoint or self.checkpoint, assets.models_dir(models_dir))
+        return assets.checkpoint_path(self.ccm_checkpoint(arm), assets.models_dir(models_dir))
 
 
 def parse(data: dict, *, models_dir: str | os.PathLike | None = None, source: str = "campaign") -> Campaign:

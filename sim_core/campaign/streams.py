@@ -52,7 +52,7 @@ class ScenarioDisturbances:
             self._sigma = torch.as_tensor(sig, dtype=torch.float64)  # (B, 3)
             self._axes = torch.stack([wind.wind_axes(tuple(m)) for m in draws["wind_mean"].tolist()])  # (B, 3, 3)
             self._turb_gens = [rng(c.seed, i, TURBULENCE_STREAM) for i in self.indices]
-            S0 = wind.stationary_cov_sqrt(A, Bn)
+            self._S0 = S0 = wind.stationary_cov_sqrt(A, Bn)
             z0 = torch.as_tensor(np.stack([g.standard_normal(5) for g in self._turb_gens]))
             self._state = z0 @ S0.T  # (B, 5), the filters' steady state
             self._turb = None
@@ -92,3 +92,30 @@ class ScenarioDisturbances:
             air = air + (self._axes @ u.unsqueeze(-1)).squeeze(-1)
         air = air.unsqueeze(-2)
         return delta + drag_forces(x, air, self.physical, self.drag), air
+
+    def restart(self, rows, indices, draws: dict) -> None:
+        """Give rows ``rows`` the streams of scenarios ``indices`` from here on (``draws``:
+        ``spec.draws`` of those indices), as ``sim_core.envs`` restarts a finished episode.
+
+        The noise continues exactly as a campaign's scenario starts it; the turbulence starts
+        from its steady-state draw and takes its first propagation step on the next sample.
+        """
+        c = self.c
+        pending = self._noise is None or self._k == BLOCK  # the next sample refills every row
+        for j, (b, i) in enumerate(zip(rows, indices)):
+            self.indices[b] = int(i)
+            self.constant[b] = torch.as_tensor(draws["delta_c"][j])
+            self.noise_scale[b, 0] = float(draws["noise_scale"][j])
+            self.wind_mean[b] = torch.as_tensor(draws["wind_mean"][j])
+            self._noise_gens[b] = g = rng(c.seed, int(i), NOISE_STREAM)
+            if not pending and self.noise_kind != "none":
+                draw = g.random if self.noise_kind == "uniform" else g.standard_normal
+                self._noise[b, self._k :] = torch.as_tensor(draw((BLOCK - self._k, N_DIST)))
+            if self.has_turbulence:
+                w = c.wind
+                self._sigma[b] = torch.as_tensor(wind.low_altitude_intensities(float(draws["w20"][j]), w.altitude_m))
+                self._axes[b] = wind.wind_axes(tuple(draws["wind_mean"][j].tolist()))
+                self._turb_gens[b] = tg = rng(c.seed, int(i), TURBULENCE_STREAM)
+                self._state[b] = torch.as_tensor(tg.standard_normal(5)) @ self._S0.T
+                if not pending:
+                    self._turb[b, self._k :] = torch.as_tensor(tg.standard_normal((BLOCK - self._k, 5)))

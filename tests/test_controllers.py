@@ -1,0 +1,154 @@
+"""Bring your own controller: the Protocol flown by simulate, a scenario (with a mid-flight
+switch) and a campaign arm; the baselines' designs; the bound only for certified arms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import sim_core
+from sim_core import controllers, dynamics
+from sim_core.campaign import run_campaign, spec
+from sim_core.controllers.geometric import GeometricController
+from sim_core.controllers.lqr import LQRController, hover_linearization
+from sim_core.params import preset
+from sim_core.scenario import Scenario, ScenarioError, run_scenario
+
+torch.set_num_threads(1)
+
+
+class PD:
+    """A user's few-line law: payload PD split evenly over the drones, a PD on each cable's swing."""
+
+    def __call__(self, x, x_ref, k_ref, t, error=None):
+        e = x - x_ref if error is None else error
+        f = (-20.0 * e[:, 0:3] - 12.0 * e[:, 9:12]) / 3
+        swing = torch.cat([(-10.0 * e[:, 3:9] - 4.0 * e[:, 12:18]).view(-1, 3, 2), torch.zeros_like(e[:, :3]).unsqueeze(-1)], -1)
+        return k_ref + f.repeat(1, 3) + swing.flatten(1)
+
+
+def test_user_controller_flies_through_the_protocol_in_simulate():
+    pd = PD()
+    assert isinstance(pd, controllers.Controller)
+    tr = sim_core.simulate("figure8", duration=3.0, controller=pd)
+    d = tr.to_npz_dict()
+    assert bool(tr.alive.all())
+    # the loop flew this law: its command at the recorded states is the PD's
+    p = preset("paper")
+    from sim_core.reference import feedforward
+
+    k = feedforward("figure8", torch.as_tensor(d["t"]), p.physical)
+    x, x_ref = torch.as_tensor(d["x"]), torch.as_tensor(d["x_ref"])
+    np.testing.assert_allclose(d["zeta_nn"], pd(x, x_ref, k, None).numpy(), rtol=0, atol=1e-12)
+    assert np.linalg.norm(d["payload_error"][-1]) < 0.1  # 0.05 m measured
+
+
+def test_ccm_spec_and_model_fly_the_same_bits():
+    a = sim_core.simulate("figure8", duration=0.5).to_npz_dict()
+    b = sim_core.simulate("figure8", duration=0.5, controller="ccm").to_npz_dict()
+    assert np.array_equal(a["x"], b["x"])
+
+
+def test_lqr_is_the_riccati_solution_of_the_hover_linearization():
+    from scipy.linalg import solve_continuous_are
+
+    p = preset("paper")
+    A, B, x_h, k_h = hover_linearization(p.physical)
+    # an independent check of the Jacobians: central differences of the model
+    eps = 1e-6
+    d0 = torch.zeros(1, 12, dtype=torch.float64)
+    col = (dynamics.xdot((x_h + eps * torch.eye(18)[4])[None], k_h[None], d0, p.physical) - dynamics.xdot((x_h - eps * torch.eye(18)[4])[None], k_h[None], d0, p.physical))[0] / (2 * eps)
+    np.testing.assert_allclose(A[:, 4].numpy(), col.numpy(), atol=1e-6)
+    K = LQRController(p).K.numpy()
+    Q, R = controllers.lqr.bryson_weights(p.controller.f_b)
+    S = solve_continuous_are(A.numpy(), B.numpy(), Q, R)
+    np.testing.assert_allclose(K, np.linalg.solve(R, B.numpy().T @ S), rtol=1e-9)
+    assert (np.linalg.eigvals(A.numpy() - B.numpy() @ K).real < 0).all()
+
+
+@pytest.mark.parametrize("kind", ["lqr", "geometric"])
+def test_baselines_hold_the_reference_and_are_bounded(kind):
+    p = preset("paper")
+    c = controllers.make_controller(kind, params=p)
+    from sim_core.reference import feedforward, initial_reference
+
+    x_ref = initial_reference("figure8", p.physical)[None]
+    k = feedforward("figure8", torch.zeros(1, dtype=torch.float64), p.physical)
+    # on the reference the command is k* exactly; far from it each component moves by <= f_b
+    np.testing.assert_allclose(c(x_ref, x_ref, k, torch.tensor(0.0)).numpy(), k.numpy(), atol=1e-12)
+    far = x_ref + torch.tensor([1.0, -1.0, 0.5] + [0.0] * 15, dtype=torch.float64)
+    assert float((c(far, x_ref, k, torch.tensor(0.0)) - k).abs().max()) <= p.controller.f_b + 1e-12
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["lqr", "geometric"])
+def test_baselines_fly_the_paper_figure8(kind):
+    tr = sim_core.simulate("figure8", duration=10.0, controller=kind)
+    e = np.linalg.norm(tr.to_npz_dict()["payload_error"], axis=-1)
+    assert bool(tr.alive.all())
+    assert e[-100:].max() < 0.05
+
+
+def test_geometric_cites_its_source():
+    doc = " ".join(controllers.geometric.__doc__.split())
+    assert "T. Lee, K. Sreenath and V. Kumar" in doc and "CDC 2013" in doc
+
+
+def test_bad_specs_get_one_line_errors():
+    p = preset("paper")
+    for spec_, msg in [("pid", "unknown controller"), ("lqr:x", "takes no argument"), ("ccm:", "nothing after"), ("", "non-empty")]:
+        with pytest.raises(ValueError, match=msg):
+            controllers.make_controller(spec_, params=p)
+    with pytest.raises(FileNotFoundError):
+        controllers.make_controller("ccm:no_such_checkpoint", params=p)
+    with pytest.raises(ValueError, match="built in"):
+        controllers.register("lqr", lambda *a: PD())
+
+
+def test_scenario_switches_controller_mid_flight():
+    sc = Scenario.model_validate(
+        {"duration": 1.0, "controller": "lqr", "events": [{"at": 0.5, "action": "controller", "controller": "geometric"}]}
+    )
+    tr, log = run_scenario(sc)
+    assert [e.what for e in log] == ["controller geometric"]
+    d = tr.to_npz_dict()
+    p = preset("paper")
+    lqr, geo = LQRController(p), GeometricController(p)
+    from sim_core.reference import feedforward
+
+    k = feedforward("figure8", torch.as_tensor(d["t"]), p.physical)
+    x, x_ref = torch.as_tensor(d["x"]), torch.as_tensor(d["x_ref"])
+    i = log[0].step
+    np.testing.assert_allclose(d["zeta_nn"][:i], lqr(x, x_ref, k, None).numpy()[:i], atol=1e-12)
+    np.testing.assert_allclose(d["zeta_nn"][i:], geo(x, x_ref, k, None).numpy()[i:], atol=1e-12)
+    with pytest.raises(ValueError, match="unknown controller"):
+        Scenario.model_validate({"duration": 1.0, "controller": "nope"})
+    with pytest.raises(ScenarioError):
+        run_scenario(Scenario.model_validate({"duration": 1.0, "controller": "ccm:no_such_checkpoint"}))
+
+
+def test_user_controller_flies_in_a_campaign_arm_and_only_ccm_gets_the_bound():
+    controllers.register("test_pd", lambda params, arg, models_dir: PD())
+    c = spec.parse(
+        {
+            "scenarios": 8,
+            "duration": 1.0,
+            "seed": 5,
+            "noise": {"kind": "uniform", "scale": [0.3, 0.3]},
+            "arms": [{"name": "ccm", "controller": "ccm"}, {"name": "pd", "controller": "test_pd"}, {"name": "lqr", "controller": "lqr"}],
+        }
+    )
+    res = run_campaign(c)
+    arms = res["summary"]["arms"]
+    assert arms["ccm"]["inside_bound_fraction"] is not None
+    assert arms["pd"]["inside_bound_fraction"] is None and arms["lqr"]["inside_bound_fraction"] is None
+    assert res["summary"]["bound"]["pd"]["applies"] is False
+    assert arms["pd"]["left_domain"] == 0
+    rows = res["rows"]
+    pd_rows, ccm_rows = rows["arm"] == "pd", rows["arm"] == "ccm"
+    assert not np.allclose(rows["rms_error_m"][pd_rows], rows["rms_error_m"][ccm_rows])  # another law flew
+    with pytest.raises(spec.CampaignError, match="has no checkpoint"):
+        spec.parse({"scenarios": 1, "arms": [{"name": "a", "controller": "lqr", "checkpoint": "x"}]})
+    with pytest.raises(spec.CampaignError, match="unknown controller"):
+        spec.parse({"scenarios": 1, "arms": [{"name": "a", "controller": "nope"}]})
