@@ -30,6 +30,7 @@ scenario); from Python any object that satisfies the Protocol can be passed dire
 
 from __future__ import annotations
 
+import copy
 import os
 from typing import TYPE_CHECKING, Callable, Protocol, runtime_checkable
 
@@ -43,6 +44,7 @@ __all__ = [
     "ControllerFactory",
     "CCMController",
     "certified",
+    "flown",
     "kind_of",
     "make_controller",
     "names",
@@ -80,6 +82,16 @@ class CCMController:
         return self.model.feedback(x, x_ref, error) + k_ref
 
 
+def flown(model, params: "SimParams"):
+    """A copy of ``model`` (a ``CCMModel``) as a run flies it: the run's control bound f_b,
+    saturation a and network precision (the preset decides them, not the checkpoint), as
+    ``ClosedLoop.set_model`` flies a checkpoint."""
+    c = params.controller
+    m = copy.deepcopy(model).to(getattr(torch, c.network_dtype))
+    m.f_b, m.a = float(c.f_b), float(c.a)
+    return m.requires_grad_(False)
+
+
 def register(name: str, factory: ControllerFactory) -> None:
     """Make ``name`` a controller kind: ``factory(params, arg, models_dir)`` builds it, where arg
     is the text after ``name:`` in a spec (None without one). Replaces a kind of that name,
@@ -114,13 +126,13 @@ def make_controller(spec, *, params: "SimParams", models_dir: str | os.PathLike 
     """The controller a spec means, designed for ``params`` (the model it controls, f_b).
 
     spec: a string (``ccm``, ``ccm:NAME``, ``lqr``, ``geometric`` or a registered name, with
-    ``:ARG`` if it takes one), a ``CCMModel`` (flown as the N-CCM), or a ``Controller`` object
-    (returned as it is). Raises ValueError or FileNotFoundError with one line.
+    ``:ARG`` if it takes one), a ``CCMModel`` (flown as the N-CCM, ``flown``), or a
+    ``Controller`` object (returned as it is). Raises ValueError or FileNotFoundError with one line.
     """
     from sim_core.ccm.model import CCMModel
 
     if isinstance(spec, CCMModel):
-        return CCMController(spec)
+        return CCMController(flown(spec, params))
     if not isinstance(spec, str):
         if callable(spec):
             return spec
@@ -131,7 +143,7 @@ def make_controller(spec, *, params: "SimParams", models_dir: str | os.PathLike 
         from sim_core.ccm.checkpoint import load_checkpoint
 
         model, _ = load_checkpoint(assets.checkpoint_path(arg, assets.models_dir(models_dir)))
-        return CCMController(model)
+        return CCMController(flown(model, params))
     if kind == "lqr":
         from sim_core.controllers.lqr import LQRController
 
