@@ -57,10 +57,38 @@ def run_bench(*, steps: int = 2000, batch: int = 1024, compile: bool = True, tra
     res["batched_traj_steps_per_s"] = round(batch * _rate(clb, 20, 3), 1)
     if campaign:
         res.update(bench_campaign(batch=batch, compile=compile))
+    res.update(bench_vector_env(num_envs=batch, compile=compile))
     if train:
         from sim_core.ccm.bench import bench_train
 
         res.update(bench_train(batch=256))
+    return res
+
+
+def bench_vector_env(*, num_envs: int = 1024, steps: int = 20, base: str = "ccm", compile: bool = False) -> dict:
+    """``sim_core.envs``' vectorized environment: environment-steps per second of ``num_envs``
+    rows (one batched loop, the N-CCM base with the UDE, a random residual, the default
+    campaign's disturbances), observations and rewards included; eager, and with ``compile``
+    also the compiled step's (``vector_env_steps_per_s``; else the eager figure)."""
+    import numpy as np
+
+    from sim_core.envs import SlungPayloadVectorEnv
+
+    torch.set_num_threads(1)
+    actions = np.random.default_rng(0).uniform(-1, 1, (steps + 3, num_envs, 9)).astype(np.float32)
+
+    def rate(compiled: bool) -> float:
+        env = SlungPayloadVectorEnv(num_envs, base=base, duration=60.0, compile=compiled)
+        env.reset(seed=0)
+        for a in actions[:3]:  # the compiled step's build happens here
+            env.step(a)
+        t0 = time.perf_counter()
+        for a in actions[3:]:
+            env.step(a)
+        return round(num_envs * steps / (time.perf_counter() - t0), 1)
+
+    res = {"vector_env_num_envs": num_envs, "vector_env_steps_per_s_eager": rate(False)}
+    res["vector_env_steps_per_s"] = rate(True) if compile else res["vector_env_steps_per_s_eager"]
     return res
 
 

@@ -72,6 +72,7 @@ class SlungPayloadVectorEnv(VectorEnv):
     campaign: the scenarios' spread (a campaign document as a dict, or a ``Campaign``); its
     ``duration`` is replaced by ``duration``, its arms by one with ``ude``.
     max_residual: the residual's bound per component [N]; effort_weight: the action's cost.
+    compile: fly ``torch.compile``'s step (``ClosedLoop(compile=True)``).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
@@ -87,6 +88,7 @@ class SlungPayloadVectorEnv(VectorEnv):
         max_residual: float = 1.0,
         effort_weight: float = 0.1,
         models_dir: str | None = None,
+        compile: bool = False,
     ) -> None:
         from sim_core.campaign import engine
         from sim_core.campaign.streams import ScenarioDisturbances
@@ -110,7 +112,7 @@ class SlungPayloadVectorEnv(VectorEnv):
         self._streams = ScenarioDisturbances
         base_ctrl = None if base is None else make_controller(base, params=p, models_dir=models_dir)
         self.controller = Residual(base_ctrl, B)
-        self.loop = engine._loop_class()(p, self.controller, trajectory=c.trajectory, batch=B)
+        self.loop = engine._loop_class()(p, self.controller, trajectory=c.trajectory, batch=B, compile=compile)
         self.single_observation_space = spaces.Box(-np.inf, np.inf, (2 * N_STATE,), np.float32)
         self.single_action_space = spaces.Box(-1.0, 1.0, (N_INPUT,), np.float32)
         self.observation_space = gymnasium.vector.utils.batch_space(self.single_observation_space, B)

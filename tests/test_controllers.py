@@ -152,3 +152,23 @@ def test_user_controller_flies_in_a_campaign_arm_and_only_ccm_gets_the_bound():
         spec.parse({"scenarios": 1, "arms": [{"name": "a", "controller": "lqr", "checkpoint": "x"}]})
     with pytest.raises(spec.CampaignError, match="unknown controller"):
         spec.parse({"scenarios": 1, "arms": [{"name": "a", "controller": "nope"}]})
+
+
+def test_simulate_cli_flies_a_baseline_and_refuses_bad_choices(tmp_path, capsys):
+    import json
+
+    from slungsim.cli import main
+
+    out = tmp_path / "t.npz"
+    assert main(["simulate", "--controller", "lqr", "--duration", "0.3", "--quiet", "--out", str(out)]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["diverged"] == 0
+    z = np.load(out)
+    assert json.loads(str(z["meta"]))["controller"] == "lqr" and "ccm_max_eig" not in z.files  # no certificate applies
+    for argv, msg in [
+        (["--controller", "pid"], "unknown controller"),
+        (["--controller", "lqr", "--checkpoint", "acc2026_authors"], "has no checkpoint"),
+        (["--controller", "ccm:acc2026_authors", "--checkpoint", "acc2026_authors"], "give it once"),
+    ]:
+        assert main(["simulate", *argv, "--duration", "0.1", "--quiet", "--out", str(out)]) == 2
+        assert msg in capsys.readouterr().err

@@ -101,7 +101,7 @@ def test_bad_options_are_refused():
 def test_residual_rl_example_trains_tiny(tmp_path):
     if importlib.util.find_spec("stable_baselines3") is None:
         pytest.skip("stable-baselines3 is not installed (pip install -e '.[rl]')")
-    cmd = [sys.executable, str(ROOT / "examples" / "residual_rl.py"), "--steps", "256", "--envs", "4", "--out", str(tmp_path)]
+    cmd = [sys.executable, str(ROOT / "examples" / "residual_rl.py"), "--steps", "256", "--envs", "4", "--duration", "0.5", "--out", str(tmp_path)]
     res = subprocess.run(cmd, check=True, cwd=ROOT, capture_output=True, text=True)
     summary = json.loads(res.stdout.strip().splitlines()[-1])
     assert summary["timesteps"] >= 256 and np.isfinite(summary["mean_reward_after"])
