@@ -169,13 +169,13 @@ class ClosedLoop:
             raise TypeError(f"controller: expected a CCMModel or a Controller, got {type(controller).__name__}")
 
     def _fly(self, controller: Controller) -> None:
-        """A compiled loop keeps one compiled step per controller object: the step's guards do
-        not tell two controllers apart (``_keep_guards``), so each gets its own graph."""
+        """A compiled loop keeps one compiled step per controller object it flies, built on its
+        first step: the step's guards do not tell two controllers apart (``_keep_guards``)."""
         self.controller = controller
         if self.compiled:
             cores = self.__dict__.setdefault("_cores", {})
-            if id(controller) not in cores:  # the object is kept, so its id stays its own
-                cores[id(controller)] = (controller, self._core if not cores else _compiled(self.stepper))
+            if id(controller) not in cores:  # the object is kept with it, so its id stays its own
+                cores[id(controller)] = (controller, _compiled(self.stepper))
             self._core = cores[id(controller)][1]
 
     def set_ude(self, enabled: bool) -> None:

@@ -172,3 +172,25 @@ def test_simulate_cli_flies_a_baseline_and_refuses_bad_choices(tmp_path, capsys)
     ]:
         assert main(["simulate", *argv, "--duration", "0.1", "--quiet", "--out", str(out)]) == 2
         assert msg in capsys.readouterr().err
+
+
+@pytest.mark.slow  # two compiled steps, a minute or more each
+def test_a_compiled_loop_flies_each_controller_it_switches_to():
+    """The compiled step keeps tensor guards only, so a switch must not fly the previous
+    controller's graph: ccm -> lqr -> ccm, compiled, as its eager twin flies it."""
+    from sim_core.closed_loop import ClosedLoop
+
+    p = preset("paper")
+    p = p.model_copy(update={"controller": p.controller.model_copy(update={"network_dtype": "float64"})})
+    lqr = LQRController(p)
+    model = sim_core.ccm.load()
+    loops = [ClosedLoop(p, model, trajectory="figure8", seed=3, compile=c) for c in (False, True)]
+    for i in range(40):
+        if i in (10, 25):
+            for cl in loops:
+                cl.set_controller(lqr if i == 10 else model)
+        re, rc = (cl.step() for cl in loops)
+        torch.testing.assert_close(rc.zeta_nn, re.zeta_nn, rtol=0, atol=1e-9)
+        if 10 <= i < 25:
+            ref = lqr(re.x, re.x_ref, loops[0].reference.stage_feedforward(i)[0], None)
+            torch.testing.assert_close(re.zeta_nn, ref, rtol=0, atol=1e-12)
