@@ -279,7 +279,8 @@ def create_app(runner: Runner, *, models_dir: Path, campaigns: Campaigns | None 
         if v.checkpoint is not None:
             model, info = loading(ckpt.load_named, models_dir, v.checkpoint, field=("variant", "checkpoint"))
         twin = command(
-            runner.fork_twin, model=model, info=info, ude_enabled=v.ude_enabled, attitude=v.attitude, loc=("body", "variant")
+            runner.fork_twin, model=model, info=info, controller=v.controller, ude_enabled=v.ude_enabled, attitude=v.attitude,
+            loc=("body", "variant"),
         )
         if isinstance(twin, Building):
             return JSONResponse(twin.model_dump(), status_code=202)

@@ -22,6 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from sim_core.ccm.model import CCMModel
 from sim_core.closed_loop import ClosedLoop
+from sim_core.controllers import CCMController, Controller, make_controller
 from sim_core.disturbance import Disturbance, DisturbanceSet
 from sim_core.params import DisturbanceParams, PhysicalParams, PlantParams, SimParams
 from sim_core.traces import CERTIFICATE_SIGNALS, Traces
@@ -65,9 +66,10 @@ class TwinInfo(BaseModel):
 
     model_config = ConfigDict(frozen=True)
 
-    variant: dict[str, bool | str] = Field(description="what the fork asked to change: ude_enabled, checkpoint, attitude")
+    variant: dict[str, bool | str] = Field(description="what the fork asked to change: ude_enabled, checkpoint, attitude, controller")
     forked_at_t: float = Field(description="sim time of the fork (0 after a reset: both start over together)")
-    checkpoint: CheckpointInfo
+    checkpoint: CheckpointInfo = Field(description="the N-CCM's weights the twin flies (its controller ccm), or would")
+    controller: str = Field("ccm", description="the twin's control law: ccm, lqr or geometric")
     ude_enabled: bool
     attitude: bool = Field(description="attitude loop on")
 
@@ -583,14 +585,19 @@ class Runner:
         *,
         model: CCMModel | None = None,
         info: CheckpointInfo | None = None,
+        controller: str | None = None,
         ude_enabled: bool | None = None,
         attitude: bool | None = None,
-    ) -> TwinInfo:
+    ) -> TwinInfo | Building:
         """Fork a twin from the run as it is at the next step boundary, replacing any twin.
-        model/info: another controller; ude_enabled, attitude: switched. ValueError for an
-        empty variant, Conflict for a run that cannot fly on."""
-        if model is None and ude_enabled is None and attitude is None:
-            raise ValueError("an empty variant: give at least one of ude_enabled, checkpoint, attitude")
+        model/info: another checkpoint's N-CCM; controller: another control law (``ccm``, ``lqr``,
+        ``geometric``); ude_enabled, attitude: switched. ValueError for an empty variant,
+        Conflict for a run that cannot fly on; ``Building`` when the variant's compiled step is
+        built first (the twin forks when it is ready)."""
+        if model is None and controller is None and ude_enabled is None and attitude is None:
+            raise ValueError("an empty variant: give at least one of ude_enabled, checkpoint, attitude, controller")
+        if model is not None and controller not in (None, "ccm"):
+            raise ValueError(f"a checkpoint is the N-CCM's: it cannot fly with controller {controller!r}")
         variant: dict[str, bool | str] = {}
         if ude_enabled is not None:
             variant["ude_enabled"] = ude_enabled
@@ -598,12 +605,21 @@ class Runner:
             variant["checkpoint"] = info.name
         if attitude is not None:
             variant["attitude"] = attitude
-        prepared = prepare(self._loop, model=model, attitude=attitude)
+        if controller is not None:
+            variant["controller"] = controller
+        flown: CCMModel | Controller | None = model
+        if controller in ("lqr", "geometric"):
+            flown = make_controller(controller, params=self._loop.params)
+        elif controller == "ccm" and model is None and not isinstance(self._loop.controller, CCMController):
+            flown = self._loop.model  # the N-CCM weights the main run flew last
+            if flown is None:
+                raise ValueError("the main run has flown no N-CCM whose weights the twin could take: name a checkpoint")
+        prepared = prepare(self._loop, controller=flown, attitude=attitude)
         traces = self._ring()
 
         def do(resume: bool = False) -> TwinInfo:
             self._check_can_fly()
-            twin = fork(self._loop, model=model, ude_enabled=ude_enabled, attitude=attitude, prepared=prepared)
+            twin = fork(self._loop, controller=flown, ude_enabled=ude_enabled, attitude=attitude, prepared=prepared)
             self._twin = Lockstep(self._loop, twin)
             with self._trace_lock:
                 self._twin_traces = traces
@@ -611,6 +627,7 @@ class Runner:
                 variant=variant,
                 forked_at_t=self._loop.state.t,
                 checkpoint=info or self._live.checkpoint,
+                controller=getattr(twin.controller, "kind", "custom"),
                 ude_enabled=twin.ude_enabled,
                 attitude=twin.params.attitude.enabled,
             )

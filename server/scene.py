@@ -73,6 +73,8 @@ def reference_segments(trajectory: str, n: int = 400) -> np.ndarray:
     return np.stack([p[:-1], p[1:]], 1)
 
 
+TWIN_CONTROLLERS = ("lqr", "geometric")  # the baselines a twin can fly beside the N-CCM
+
 class Scene:
     """Scene nodes + GUI over ``runner``; ``start()`` launches the drawing thread."""
 
@@ -273,6 +275,11 @@ class Scene:
                 "Twin checkpoint", names, initial_value=next((n for n in names if n != active), names[0])
             )
             self.fork_ckpt_btn = gui.add_button("fork twin: other checkpoint", hint="a twin flying the checkpoint above")
+            self.twin_controller = gui.add_dropdown("Twin controller", TWIN_CONTROLLERS, initial_value=TWIN_CONTROLLERS[0])
+            self.fork_ctrl_btn = gui.add_button(
+                "fork twin: other controller",
+                hint="a twin flying the control law above (LQR at hover, or Lee et al.'s geometric controller), with the UDE as the run's",
+            )
             self.end_twin_btn = gui.add_button("end twin")
         self._build_scenario_gui()
         with gui.add_folder("View"):
@@ -324,6 +331,7 @@ class Scene:
         on(self.clear_btn, r.clear_disturbances, click=True)
         on(self.fork_ude_btn, lambda: r.fork_twin(ude_enabled=False), click=True)
         on(self.fork_ckpt_btn, self._fork_checkpoint, click=True)
+        on(self.fork_ctrl_btn, lambda: r.fork_twin(controller=self.twin_controller.value), click=True)
         on(self.end_twin_btn, r.end_twin, click=True)
         self._wire_scenario(on)
 

@@ -292,8 +292,16 @@ class TwinVariant(_Request):
         description="the twin's controller: a file name in models/ ('.pt' may be left out)",
     )
     attitude: bool | SkipJsonSchema[None] = Field(None, description="the twin's attitude loop on/off")
+    controller: Literal["ccm", "lqr", "geometric"] | SkipJsonSchema[None] = Field(
+        None,
+        description=(
+            "the twin's control law: ccm (the N-CCM: the main run's weights, or checkpoint's), lqr (LQR at hover)"
+            " or geometric (Lee, Sreenath and Kumar, CDC 2013); docs/model.md derives both baselines. A kind no"
+            " loop of the service has flown yet builds its compiled step first (202)"
+        ),
+    )
 
-    @field_validator("ude_enabled", "checkpoint", "attitude", mode="before")
+    @field_validator("ude_enabled", "checkpoint", "attitude", "controller", mode="before")
     @classmethod
     def _given(cls, v: Any, info) -> Any:
         if v is None:
@@ -309,8 +317,10 @@ class TwinVariant(_Request):
 
     @model_validator(mode="after")
     def _not_empty(self) -> "TwinVariant":
-        if self.ude_enabled is None and self.checkpoint is None and self.attitude is None:
-            raise ValueError("an empty variant: give at least one of ude_enabled, checkpoint, attitude")
+        if self.ude_enabled is None and self.checkpoint is None and self.attitude is None and self.controller is None:
+            raise ValueError("an empty variant: give at least one of ude_enabled, checkpoint, attitude, controller")
+        if self.checkpoint is not None and self.controller not in (None, "ccm"):
+            raise ValueError(f"a checkpoint is the N-CCM's: it cannot fly with controller {self.controller!r}")
         return self
 
 

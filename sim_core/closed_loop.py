@@ -2,11 +2,12 @@
 
 It owns the run's state (``LoopState``), the reference stream, the disturbance set and the
 controller, checks the model's domain after every step and records traces. The server and the
-CLI only call ``step``, ``run``, ``reset``, ``set_ude``, ``set_model``, ``set_plant`` and
-``snapshot``.
+CLI only call ``step``, ``run``, ``reset``, ``set_ude``, ``set_model``, ``set_controller``,
+``set_plant`` and ``snapshot``.
 
-Compiled steps are shared: loops whose parameters differ only in the flown plant fly one step
-(the plant is the step's input, ``step.Body``), built once per process (``shared_step``).
+Compiled steps are shared: loops whose parameters differ only in the flown plant, flying the same
+kind of built-in controller, fly one step (the plant and the networks' weights are the step's
+inputs, ``step.Body``), built once per process (``shared_step``).
 """
 
 from __future__ import annotations
@@ -18,11 +19,12 @@ import torch
 
 from sim_core import dynamics, ude
 from sim_core.ccm.model import CCMModel
+from sim_core.controllers import CCMController, Controller
 from sim_core.disturbance import DisturbanceSet
 from sim_core.params import PlantParams, SimParams
 from sim_core.reference import ReferenceMode, ReferenceStream
 from sim_core.state import N_STATE
-from sim_core.step import Body, Stepper, StepOut, body
+from sim_core.step import Body, Flown, Stepper, StepOut, body
 
 
 @dataclass
@@ -68,6 +70,7 @@ def _level(B: int) -> tuple[torch.Tensor, torch.Tensor]:
 class ClosedLoop:
     """B closed-loop scenarios on one reference trajectory.
 
+    controller: a ``CCMModel`` (the N-CCM of a checkpoint) or any ``sim_core.controllers.Controller``.
     x0: (B, 18) or (18,) initial state; default is the reference's initial state.
     compile: run the step through ``torch.compile`` (faster per step, ~30 s to build once per
     process and structure, ``shared_step``).
@@ -76,7 +79,7 @@ class ClosedLoop:
     def __init__(
         self,
         params: SimParams,
-        model: CCMModel,
+        controller: CCMModel | Controller,
         *,
         trajectory: str = "figure8",
         batch: int = 1,
@@ -88,9 +91,9 @@ class ClosedLoop:
         self.params = params
         self.compiled = compile
         self.model: CCMModel | None = None
-        self._step_key = step_key(params, integrate_reference=reference_mode == "rk4")
-        self.stepper, self._core = shared_step(params, integrate_reference=reference_mode == "rk4", compile=compile)
-        self.set_model(model)
+        self._integrate_reference = reference_mode == "rk4"
+        self.batch = batch
+        self.set_controller(controller)
         self.trajectory = trajectory
         self.reference_mode = reference_mode
         self.seed = seed
@@ -152,10 +155,33 @@ class ClosedLoop:
         if getattr(self, "model", None) is None:
             self.model = CCMModel(f_b=c.f_b, a=c.a).to(getattr(torch, c.network_dtype))
             self.model.requires_grad_(False)
+            self._ccm = CCMController(self.model)
         with torch.no_grad():
             for name in ("model_u_w1", "model_u_w2"):
                 for dst, src in zip(getattr(self.model, name).parameters(), getattr(model, name).parameters()):
                     dst.copy_(src)
+        self._fly(self._ccm)
+
+    def set_controller(self, controller: CCMModel | Controller) -> None:
+        """Fly ``controller`` from the next step: a ``CCMModel`` (or a ``CCMController``) goes
+        through ``set_model``; any other ``Controller`` is flown as it is."""
+        if isinstance(controller, CCMController):
+            controller = controller.model
+        if isinstance(controller, CCMModel):
+            self.set_model(controller)
+        elif callable(controller):
+            self._fly(controller)
+        else:
+            raise TypeError(f"controller: expected a CCMModel or a Controller, got {type(controller).__name__}")
+
+    def _fly(self, controller: Controller) -> None:
+        """Fly controller with the step for its kind (``shared_step``): the step's guards do not
+        tell two controllers apart (``_keep_guards``), so a kind never flies another's step."""
+        self.controller = controller
+        self._step_key = step_key(self.params, integrate_reference=self._integrate_reference, controller=controller)
+        self.stepper, self._core = shared_step(
+            self.params, integrate_reference=self._integrate_reference, compile=self.compiled, controller=controller
+        )
 
     def set_plant(self, plant: PlantParams | None) -> None:
         """Fly the plant ``plant`` (overrides of the model; None: the model itself) from the next
@@ -194,7 +220,8 @@ class ClosedLoop:
             # the integral form's constant: delta_hat_T starts at 0, not at lambda_T p(0)
             est = ude.UDEState(est.delta_hat, ude.momentum(s.x, p.physical), est.delta_T_hat)
         out: StepOut = self._core(
-            self.model.feedback, self.body, s.alive, s.x, s.q, s.w, s.R_hist, est.delta_hat, est.integral, est.delta_T_hat,
+            Flown(self.controller, torch.tensor(s.t, dtype=torch.float64)), self.body, s.alive, s.x, s.q, s.w, s.R_hist,
+            est.delta_hat, est.integral, est.delta_T_hat,
             x_ref, self.reference.stage_feedforward(s.i), delta, self._gates(s.i),
         )
         if self.compiled:
@@ -286,32 +313,45 @@ class ClosedLoop:
         return tr
 
 
-# Compiled steps by structure (the parameters less the plant, and whether x* is integrated),
-# shared by every loop of the process; a handful of structures at most in practice.
-_SHARED: dict[tuple[str, bool], tuple[Stepper, object]] = {}
-_BUILT: set[tuple[tuple[str, bool], int]] = set()  # (structure, batch) whose graph a step has built
+# Compiled steps by structure (the parameters less the plant, whether x* is integrated, the
+# controller's kind), shared by every loop of the process; a handful of structures in practice.
+_SHARED: dict[tuple, tuple[Stepper, object, object]] = {}
+_BUILT: set[tuple[tuple, int]] = set()  # (structure, batch) whose graph a step has built
 SHARED_STEPS_MAX = 16
+_BUILTIN_KINDS = ("ccm", "lqr", "geometric")
 
 
-def step_key(params: SimParams, *, integrate_reference: bool) -> tuple[str, bool]:
-    """What a compiled step bakes in: the parameters less the plant, and whether x* is integrated."""
-    return params.model_dump_json(exclude={"plant"}), integrate_reference
+def controller_key(controller) -> tuple:
+    """What a compiled step bakes in of its controller. A built-in kind's law is a function of the
+    loop's parameters, its weights and gains the step's inputs or the parameters' own functions:
+    one step serves every controller of that kind. Any other object gets a step of its own."""
+    kind = getattr(controller, "kind", None)
+    if kind in _BUILTIN_KINDS and type(controller).__module__.startswith("sim_core.controllers"):
+        return (kind,)
+    return ("object", id(controller))
 
 
-def shared_step(params: SimParams, *, integrate_reference: bool, compile: bool) -> tuple[Stepper, object]:
+def step_key(params: SimParams, *, integrate_reference: bool, controller) -> tuple:
+    """What a compiled step bakes in: the parameters less the plant, whether x* is integrated, and
+    the controller's kind (``controller_key``)."""
+    return params.model_dump_json(exclude={"plant"}), integrate_reference, controller_key(controller)
+
+
+def shared_step(params: SimParams, *, integrate_reference: bool, compile: bool, controller) -> tuple[Stepper, object]:
     """(stepper, the callable that steps): a new eager stepper, or the process's compiled one for
-    params' structure, built on its first call (``torch.compile`` is lazy)."""
+    params' structure and controller's kind, built on its first call (``torch.compile`` is lazy)."""
     if not compile:
         return (st := Stepper(params, integrate_reference=integrate_reference)), st
-    key = step_key(params, integrate_reference=integrate_reference)
+    key = step_key(params, integrate_reference=integrate_reference, controller=controller)
     if key not in _SHARED:
         if len(_SHARED) >= SHARED_STEPS_MAX:
             old = next(iter(_SHARED))  # the oldest; a loop that flies it keeps its own reference
             _SHARED.pop(old)
             _BUILT.difference_update({b for b in _BUILT if b[0] == old})
         st = Stepper(params.model_copy(update={"plant": None}), integrate_reference=integrate_reference)
-        _SHARED[key] = (st, _compiled(st))
-    return _SHARED[key]
+        # the controller is kept with its step, so an object's id stays its own while it is listed
+        _SHARED[key] = (st, _compiled(st), controller)
+    return _SHARED[key][:2]
 
 
 def _compiled(fn):

@@ -19,6 +19,7 @@ import torch
 from sim_core import ude
 from sim_core.ccm.model import CCMModel
 from sim_core.closed_loop import ClosedLoop, LoopState, StepRecord
+from sim_core.controllers import CCMController, Controller
 from sim_core.disturbance import DisturbanceSet
 
 
@@ -45,21 +46,23 @@ class SharedDisturbances(DisturbanceSet):
         pass  # the main loop prunes the shared items at the same sim time
 
 
-def prepare(main: ClosedLoop, *, model: CCMModel | None = None, attitude: bool | None = None) -> ClosedLoop:
-    """The twin's loop for main's setup but for model (another controller's weights) and
-    attitude (the attitude loop on/off), without touching main's state, so it may be built
-    outside the thread that steps main. ``fork`` then gives it main's state.
+def prepare(main: ClosedLoop, *, controller: CCMModel | Controller | None = None, attitude: bool | None = None) -> ClosedLoop:
+    """The twin's loop for main's setup but for controller (a checkpoint's ``CCMModel`` or any
+    ``Controller``; None: main's) and attitude (the attitude loop on/off), without touching
+    main's state, so it may be built outside the thread that steps main. ``fork`` then gives it
+    main's state.
 
     A compiled twin flies the process's compiled step for its structure (``shared_step``): main's
-    own, or for another attitude setting the one built for it, on its first step if no loop built
-    it before (``ClosedLoop.step_built`` tells; a service builds its variants ahead).
+    own, or for another attitude setting or controller kind the one built for it, on its first
+    step if no loop built it before (``ClosedLoop.step_built`` tells; a service builds its
+    attitude variant ahead).
     """
     params = main.params
     if attitude is not None and attitude != params.attitude.enabled:
         params = params.model_copy(update={"attitude": params.attitude.model_copy(update={"enabled": attitude})})
     return ClosedLoop(
         params,
-        model if model is not None else main.model,
+        controller if controller is not None else _flown(main),
         trajectory=main.trajectory,
         batch=main.batch,
         seed=main.seed,
@@ -68,20 +71,25 @@ def prepare(main: ClosedLoop, *, model: CCMModel | None = None, attitude: bool |
     )
 
 
+def _flown(loop: ClosedLoop):
+    """What loop flies, as ``ClosedLoop`` takes it: its N-CCM's weights, or its controller."""
+    return loop.model if isinstance(loop.controller, CCMController) else loop.controller
+
+
 def fork(
     main: ClosedLoop,
     *,
-    model: CCMModel | None = None,
+    controller: CCMModel | Controller | None = None,
     ude_enabled: bool | None = None,
     attitude: bool | None = None,
     prepared: ClosedLoop | None = None,
 ) -> ClosedLoop:
-    """A twin of main, now: main's exact state, flown with model, ude_enabled and attitude
+    """A twin of main, now: main's exact state, flown with controller, ude_enabled and attitude
     where given (main's otherwise). Call it between two of main's steps; ``prepared``: the
-    loop ``prepare`` built for the same model and attitude."""
-    twin = prepared if prepared is not None else prepare(main, model=model, attitude=attitude)
-    if model is None:
-        twin.set_model(main.model)  # main's controller as it flies at the fork
+    loop ``prepare`` built for the same controller and attitude."""
+    twin = prepared if prepared is not None else prepare(main, controller=controller, attitude=attitude)
+    if controller is None:
+        twin.set_controller(_flown(main))  # main's controller as it flies at the fork
     copy_state(main, twin)
     twin.set_ude(main.ude_enabled if ude_enabled is None else ude_enabled)
     return twin

@@ -41,13 +41,13 @@ def timed(c: httpx.Client, method: str, url: str, **kw) -> tuple[httpx.Response,
 
 def flying_twin(state: dict, forked: float) -> bool:
     tw = state.get("twin")
-    return tw is not None and tw["errors"] is not None and state["status"]["t"] > forked + 0.05
+    return tw is not None and tw["errors"] is not None and state["t"] > forked + 0.05
 
 
 def test_twins_plants_and_scenarios_change_without_a_missed_deadline(svc):
     with httpx.Client(base_url=svc.api_url, timeout=30.0) as c:
         time.sleep(2.0)  # past the start
-        st0 = c.get("/state").json()["status"]
+        st0 = c.get("/state").json()
         assert st0["state"] == "running" and st0["checkpoint"]["name"] == "ccm_default.pt"
         answers: list[tuple[str, float]] = []
         to_twin: list[float] = []
@@ -72,7 +72,7 @@ def test_twins_plants_and_scenarios_change_without_a_missed_deadline(svc):
             assert r.json()["scenario"]["name"] == "heavy-payload" and r.json()["plant"] == {"physical": {"m_p": 1.69}}
             time.sleep(1.0)
             c.delete("/twin").raise_for_status()
-        st1 = c.get("/state").json()["status"]
+        st1 = c.get("/state").json()
     steps = st1["steps"] - st0["steps"]
     missed = st1["missed_deadlines"] - st0["missed_deadlines"]
     print(f"\n{steps} steps, {missed} missed; answers (s): {[(k, round(v, 3)) for k, v in answers]}; fork to flying twin (s): {[round(v, 3) for v in to_twin]}")
@@ -91,18 +91,18 @@ def test_a_scenario_that_needs_a_build_is_accepted_paused_and_flown_when_ready(s
         assert r.status_code == 202, r.text
         assert s < ANSWER_S
         assert "acc2026-code" in r.json()["building"]
-        st = c.get("/state").json()["status"]
+        st = c.get("/state").json()
         assert st["build"]["state"] == "building" and st["state"] == "paused"
         again, s2 = timed(c, "POST", "/scenario", json=doc)
         assert again.status_code == 409 and "already running" in again.json()["detail"], again.text
         assert s2 < ANSWER_S
         assert c.post("/resume").status_code == 409  # flying beside the build would miss deadlines
-        wait_until(lambda: c.get("/state").json()["status"]["build"]["state"] != "building", timeout=600, what="the build", every=0.5)
-        st = c.get("/state").json()["status"]
+        wait_until(lambda: c.get("/state").json()["build"]["state"] != "building", timeout=600, what="the build", every=0.5)
+        st = c.get("/state").json()
         assert st["build"]["state"] == "done", st["build"]
         assert st["preset"] == "acc2026-code" and st["scenario"]["name"] == "other-preset"
         t = st["t"]
-        wait_until(lambda: c.get("/state").json()["status"]["t"] > t + 0.5, timeout=10, what="the scenario flying")
+        wait_until(lambda: c.get("/state").json()["t"] > t + 0.5, timeout=10, what="the scenario flying")
         # the same request again finds the step built: done at once
         r, s = timed(c, "POST", "/scenario", json=doc)
         assert r.status_code == 200 and s < ANSWER_S, r.text

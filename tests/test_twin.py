@@ -46,7 +46,7 @@ def test_unchanged_fork_is_bitwise_equal_under_pushes_wind_and_noise(models):
 
 def test_wind_drag_uses_each_bodys_own_velocity(models):
     main = _flying(models[0])
-    twin = fork(main, model=models[1])
+    twin = fork(main, controller=models[1])
     pair = Lockstep(main, twin)
     for _ in range(30):
         pair.step()
@@ -63,7 +63,7 @@ def test_variants_change_what_they_say(models):
     assert off.ude_enabled is False and main.ude_enabled is True
     no_att = fork(main, attitude=False)
     assert no_att.params.attitude.enabled is False and main.params.attitude.enabled is True
-    other = fork(main, model=models[1])
+    other = fork(main, controller=models[1])
     w = next(other.model.parameters())
     assert not torch.equal(w, next(main.model.parameters()))
     for twin in (off, no_att, other):
