@@ -194,3 +194,28 @@ def test_a_compiled_loop_flies_each_controller_it_switches_to():
         if 10 <= i < 25:
             ref = lqr(re.x, re.x_ref, loops[0].reference.stage_feedforward(i)[0], None)
             torch.testing.assert_close(re.zeta_nn, ref, rtol=0, atol=1e-12)
+
+
+def test_user_controller_flies_as_a_twin_forked_from_the_n_ccm():
+    from sim_core.ccm.checkpoint import load_checkpoint
+    from sim_core.closed_loop import ClosedLoop
+    from sim_core.reference import feedforward
+    from sim_core.twin import Lockstep, fork
+
+    from server.checkpoints import DEFAULT_NAME, MODELS_DIR
+
+    p = preset("paper")
+    main = ClosedLoop(p, load_checkpoint(MODELS_DIR / DEFAULT_NAME)[0], trajectory="figure8")
+    for _ in range(50):
+        main.step()
+    pd = PD()
+    pair = Lockstep(main, fork(main, controller=pd))
+    assert pair.twin.state.t == main.state.t and torch.equal(pair.twin.state.x, main.state.x)
+    recs = [pair.step() for _ in range(200)]
+    assert bool(pair.twin.state.alive.all()) and bool(main.state.alive.all())
+    for rm, rt in recs[::25]:
+        k = feedforward("figure8", torch.tensor([rt.t]), p.physical)
+        # the twin's command at its own states is the PD's, the main run's is the N-CCM's (k* from
+        # the closed form here, from the loop's reference stream there: 5e-10 N apart)
+        torch.testing.assert_close(rt.zeta_nn, pd(rt.x, rt.x_ref, k, None), rtol=0, atol=1e-8)
+        assert not torch.allclose(rm.zeta_nn, pd(rm.x, rm.x_ref, k, None), atol=1e-3)
