@@ -13,20 +13,21 @@ from typing import Callable, TypeVar
 
 import numpy as np
 
-from server.checkpoints import FALLBACK_NAME, MODELS_DIR
+from server.checkpoints import DEFAULT_NAME, FALLBACK_NAME, MODELS_DIR
 
 T = TypeVar("T")
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def models_copy(dst: Path) -> Path:
-    """A private models/ holding the shipped fallback checkpoint and its card, so tests neither
-    depend on what else appears in models/ nor write there."""
+def models_copy(dst: Path, *, default: bool = False) -> Path:
+    """A private models/ holding the shipped fallback checkpoint (the authors' networks) and its
+    card, so tests neither depend on what else appears in models/ nor write there. default: the
+    shipped default checkpoint and its card too, which a service then flies, as ``slungsim
+    serve`` does."""
     dst.mkdir(parents=True, exist_ok=True)
-    for name in (FALLBACK_NAME, Path(FALLBACK_NAME).with_suffix(".json").name):
-        src = MODELS_DIR / name
-        if src.exists():
-            shutil.copy(src, dst / name)
+    for ckpt in (FALLBACK_NAME, DEFAULT_NAME) if default else (FALLBACK_NAME,):
+        for name in (ckpt, Path(ckpt).with_suffix(".json").name):
+            shutil.copy(MODELS_DIR / name, dst / name)
     return dst
 
 

@@ -11,7 +11,7 @@ import sim_core
 from sim_core import assets
 from sim_core.ccm.checkpoint import load_checkpoint
 
-from conftest import REPO
+from support import REPO
 
 
 @pytest.fixture

@@ -11,7 +11,7 @@ from sim_core.ccm.data import generator, sample_training
 from sim_core.ccm.jacobians import controller_jacobian, loop_jacobian
 from sim_core.params import PhysicalParams
 
-from conftest import AUTHORS as _AUTHORS, PICKLED as _PICKLED
+from support import AUTHORS as _AUTHORS, PICKLED as _PICKLED
 
 AUTHORS = str(_AUTHORS)
 PICKLED = str(_PICKLED)

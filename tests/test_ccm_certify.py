@@ -21,7 +21,7 @@ from sim_core.ccm.losses import conditions
 from sim_core.ccm.stats import binomial_cdf, clopper_pearson_upper
 from sim_core.params import PhysicalParams
 
-from conftest import AUTHORS as _AUTHORS
+from support import AUTHORS as _AUTHORS
 
 AUTHORS = str(_AUTHORS)
 

@@ -16,7 +16,7 @@ from sim_core.ccm import cli, train as train_mod
 from sim_core.ccm.checkpoint import load_checkpoint, save_checkpoint
 from sim_core.ccm.model import build_model
 
-from conftest import AUTHORS as _AUTHORS, PICKLED as _PICKLED
+from support import AUTHORS as _AUTHORS, PICKLED as _PICKLED
 
 ROOT = Path(__file__).resolve().parents[1]
 AUTHORS = str(_AUTHORS)

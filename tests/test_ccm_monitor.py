@@ -15,7 +15,7 @@ from sim_core.params import PhysicalParams, preset
 from sim_core.reference import TRAJECTORIES, ReferenceStream
 from sim_core.run import certificate_signals, simulate
 
-from conftest import AUTHORS
+from support import AUTHORS
 
 P = PhysicalParams()
 needs_default = pytest.mark.skipif(not DEFAULT_CHECKPOINT.is_file(), reason="no shipped default checkpoint")

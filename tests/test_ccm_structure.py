@@ -13,7 +13,7 @@ from sim_core.ccm.losses import conditions
 from sim_core.ccm.model import StructuredCCMModel, build_model
 from sim_core.params import PhysicalParams
 
-from conftest import AUTHORS as _AUTHORS
+from support import AUTHORS as _AUTHORS
 
 P = PhysicalParams()
 AUTHORS = str(_AUTHORS)

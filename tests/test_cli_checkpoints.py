@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
 import subprocess
@@ -17,21 +16,7 @@ import torch
 from sim_core.ccm.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from sim_core.ccm.model import CCMModel
 
-from conftest import AUTHORS, DATA, PICKLED, REPO
-
-
-def slungsim(*args) -> subprocess.CompletedProcess:
-    """``slungsim ARGS`` in this process (a fresh interpreter costs seconds of torch import per
-    call): its exit code and what it wrote. ``test_the_console_entry_point`` runs the real one."""
-    from slungsim.cli import main
-
-    out, err, threads = io.StringIO(), io.StringIO(), torch.get_num_threads()
-    try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            code = main([str(a) for a in args])
-    finally:
-        torch.set_num_threads(threads)  # main sets the threads for its batch
-    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
+from support import AUTHORS, DATA, PICKLED, REPO, slungsim
 
 
 @pytest.mark.slow

@@ -16,7 +16,7 @@ from sim_core.ccm.checkpoint import load_checkpoint
 from sim_core.closed_loop import ClosedLoop
 from sim_core.params import preset
 
-from conftest import REPO
+from support import REPO
 
 AUTHORS = REPO / "models" / "acc2026_authors.pt"
 DEFAULT = REPO / "models" / "ccm_default.pt"

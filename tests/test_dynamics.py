@@ -11,15 +11,9 @@ from sim_core.integrate import rk4
 from sim_core.params import PhysicalParams
 from sim_core.state import cable_proj, cable_vel, payload_pos, payload_vel
 
-from conftest import DATA
+from support import DATA, random_states
 
 P = PhysicalParams()
-
-
-def random_states(n: int, seed: int = 0) -> torch.Tensor:
-    g = torch.Generator().manual_seed(seed)
-    u = lambda *s: 2 * torch.rand(*s, generator=g, dtype=torch.float64) - 1  # noqa: E731
-    return torch.cat([3 * u(n, 3), 0.6 * u(n, 6), 2.5 * u(n, 3), 0.5 * u(n, 6)], -1)
 
 
 def test_b_annihilates_cable_vector():

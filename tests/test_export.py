@@ -9,7 +9,6 @@ import base64
 import json
 import math
 import re
-import tempfile
 from pathlib import Path
 
 import httpx
@@ -27,23 +26,9 @@ from server.app import Service
 from server.camera import FOV_RAD, VIEW_DIRECTION, framing
 from server.export import FPS, flight_page, sample_flight
 from server.testing import models_copy, wait_until, with_buffers
-from test_cli_checkpoints import slungsim
 
-PHYSICAL = preset("paper").physical
-
-
-def traces(seconds: float = 2.0, dt: float = 0.01) -> dict[str, np.ndarray]:
-    """A made-up flight: the nominal hover state sliding along x at 0.5 m/s, cables swinging."""
-    t = np.arange(0.0, seconds + dt / 2, dt)
-    x = np.tile(nominal_state(PHYSICAL).numpy(), (len(t), 1))
-    x[:, 0] = 0.5 * t
-    x[:, 3] += 0.05 * np.sin(t)  # cable 1's projection: the drones move unevenly
-    x_ref = x.copy()
-    x_ref[:, 1] += 0.02  # 2 cm off the reference
-    q = np.tile([1.0, 0.0, 0.0, 0.0], (len(t), 3))
-    q[:, 0], q[:, 3] = np.cos(0.1 * t), np.sin(0.1 * t)  # drone 1 yaws
-    return {"t": t, "x": x, "x_ref": x_ref, "attitude": np.concatenate([q, np.zeros((len(t), 9))], 1)}
-
+from support import PHYSICAL, slungsim
+from support import made_up_traces as traces
 
 def recording(page: str) -> dict:
     """The viser recording a page embeds: durationSeconds and messages [(time, message)], with
@@ -169,15 +154,18 @@ def test_simulate_html_into_a_folder_is_a_one_line_error(tmp_path):
     assert r.returncode == 1 and r.stderr.count("\n") == 1 and r.stderr.startswith("error: "), r.stderr
 
 
+pytestmark = pytest.mark.xdist_group("export")  # its module-scoped service starts once, on one worker
+
+
 @pytest.fixture(scope="module")
-def idle():
+def idle(tmp_path_factory):
     """The service's API over a runner that never starts: (runner, GET on the app)."""
     from server import checkpoints as ckpt
     from server.api import create_app
     from server.runner import Runner
     from sim_core.closed_loop import ClosedLoop
 
-    models = models_copy(Path(tempfile.mkdtemp()))
+    models = models_copy(tmp_path_factory.mktemp("models"))
     model, info = ckpt.load_named(models, ckpt.FALLBACK_NAME)
     runner = Runner(ClosedLoop(preset("paper"), model, trajectory="circle"), checkpoint=info)
     app = create_app(runner, models_dir=models)

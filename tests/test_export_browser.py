@@ -12,8 +12,9 @@ from PIL import Image
 
 from server.export import flight_page, sample_flight
 from server.testing import wait_until
-from test_browser import ARGS, CHROMIUM
-from test_export import PHYSICAL, traces
+from support import CHROMIUM, CHROMIUM_ARGS as ARGS
+from support import PHYSICAL
+from support import made_up_traces as traces
 
 pytestmark = [
     pytest.mark.browser,

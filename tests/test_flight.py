@@ -13,7 +13,7 @@ from sim_core.ccm.checkpoint import load_checkpoint
 from sim_core.closed_loop import ClosedLoop
 from sim_core.params import preset
 
-from conftest import REPO
+from support import REPO
 
 DEFAULT = REPO / "models" / "ccm_default.pt"
 CHECKPOINT = os.environ.get("SLUNGSIM_FLIGHT_CHECKPOINT", str(DEFAULT))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import ast
 
-from conftest import REPO
+from support import REPO
 
 
 def imported_modules(source: str) -> set[str]:

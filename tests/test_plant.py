@@ -14,7 +14,7 @@ from sim_core.ccm.checkpoint import load_checkpoint
 from sim_core.closed_loop import ClosedLoop
 from sim_core.params import PlantParams, preset, with_plant
 
-from conftest import REPO
+from support import REPO
 
 DEFAULT = REPO / "models" / "ccm_default.pt"
 

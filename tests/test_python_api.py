@@ -13,7 +13,7 @@ import torch
 
 import sim_core
 
-from conftest import REPO
+from support import REPO
 
 
 def test_public_names():

@@ -13,7 +13,7 @@ import pytest
 from sim_core.recording import Recording, load_recording, record_scenario, replay, to_npz
 from sim_core.scenario import ScenarioError, parse_scenario
 
-from conftest import REPO
+from support import REPO
 
 RUN = """
 name: recorded

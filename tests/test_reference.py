@@ -13,7 +13,7 @@ from sim_core.closed_loop import ClosedLoop
 from sim_core.params import PhysicalParams, preset
 from sim_core.reference import TRAJECTORIES, ReferenceStream, flat_reference, payload_path, reference_step, rollouts
 
-from conftest import AUTHORS
+from support import AUTHORS
 
 P = PhysicalParams()
 

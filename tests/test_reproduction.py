@@ -11,7 +11,7 @@ from sim_core.ccm.checkpoint import load_checkpoint
 from sim_core.closed_loop import ClosedLoop
 from sim_core.params import NoiseParams, preset
 
-from conftest import DATA
+from support import DATA
 
 PAYLOAD_TOL = 1e-3  # m, max |x_p - recorded x_p| over the run
 REFERENCE_TOL = 0.5e-3  # m, max |x* - recorded x*| over the whole reference state

@@ -18,7 +18,7 @@ from sim_core.disturbance import ForceDisturbance, GustDisturbance
 from sim_core.reference import ReferenceStream
 from sim_core.scenario import Scenario, ScenarioError, load_scenario, parse_scenario, run_scenario
 
-from conftest import REPO
+from support import REPO
 
 SHIPPED = sorted(assets.scenarios_dir().glob("*.yaml"))
 

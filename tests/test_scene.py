@@ -20,9 +20,14 @@ from sim_core.params import preset
 from server.app import Service
 from server.checkpoints import FALLBACK_NAME
 from server.scene import ASSETS, load_obj
-from server.testing import models_copy, wait_until, with_buffers
+from server.testing import models_copy, wait_until
+
+from support import decode, gui, listen
 
 CABLE_LENGTH = preset("paper").physical.l
+
+
+pytestmark = pytest.mark.xdist_group("scene")  # its module-scoped service starts once, on one worker
 
 
 @pytest.fixture(scope="module")
@@ -32,60 +37,6 @@ def svc(tmp_path_factory):
     save_checkpoint(models / "authors_f32.pt", model, dtype=torch.float32)  # a second entry for the dropdown
     with Service(api_port=0, viser_port=0, models_dir=models, monitor_nice=0) as s:  # the evaluator keeps up beside a second test worker
         yield s
-
-
-def decode(frame: bytes) -> list[dict]:
-    """One server frame: [inner size][zstd size][zstd msgpack][8-aligned raw buffers]."""
-    n_inner = int.from_bytes(frame[0:8], "little")
-    n_zstd = int.from_bytes(frame[8:16], "little")
-    inner = msgspec.msgpack.decode(zstandard.ZstdDecompressor().decompress(frame[16 : 16 + n_zstd], max_output_size=n_inner))
-    buffers, off = [], 16 + n_zstd
-    for n in inner["binaryBufferLengths"]:
-        off += (8 - off % 8) % 8
-        buffers.append(frame[off : off + n])
-        off += n
-
-    return [with_buffers(m, buffers) for m in inner["messages"]]
-
-
-CAMERA = {
-    "type": "ViewerCameraMessage",
-    "wxyz": [1.0, 0.0, 0.0, 0.0],
-    "position": [3.0, 3.0, 3.0],
-    "fov": 1.0,
-    "near": 0.01,
-    "far": 100.0,
-    "image_height": 480,
-    "image_width": 640,
-    "look_at": [0.0, 0.0, 0.0],
-    "up_direction": [0.0, 0.0, 1.0],
-}
-
-
-async def _listen(url: str, seconds: float, send: list[dict] | None = None) -> list[tuple[float, dict]]:
-    """(arrival time, message) for everything a client receives in ``seconds``."""
-    out: list[tuple[float, dict]] = []
-    async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
-        await ws.send(msgspec.msgpack.encode(CAMERA))  # viser registers a client on its first camera
-        for m in send or []:
-            await ws.send(msgspec.msgpack.encode(m))
-        end = time.monotonic() + seconds
-        while (left := end - time.monotonic()) > 0:
-            try:
-                frame = await asyncio.wait_for(ws.recv(), left)
-            except asyncio.TimeoutError:
-                break
-            out += [(time.monotonic(), m) for m in decode(frame)]
-    return out
-
-
-def listen(svc: Service, seconds: float, *, clients: int = 1, send: list[dict] | None = None):
-    url = svc.viser_url.replace("http://", "ws://")
-
-    async def all_of_them():
-        return await asyncio.gather(*(_listen(url, seconds, send if i == 0 else None) for i in range(clients)))
-
-    return asyncio.run(all_of_them())
 
 
 def updates(msgs, kind: str, name: str, field: str) -> list[tuple[float, np.ndarray]]:
@@ -143,21 +94,15 @@ def test_scene_draws_at_least_30_hz(svc):
     assert rate >= 30.0, f"scene at {rate:.1f} Hz"
 
 
-def _gui(msgs, kind: str, label: str) -> dict:
-    found = [m for _, m in msgs if m["type"] == kind and m.get("props", {}).get("label") == label]
-    assert found, f"no {kind} {label!r}"
-    return found[-1]
-
-
 def test_gui_panel_and_ude_switch(svc):
     api = httpx.Client(base_url=svc.api_url, timeout=10)
     api.post("/ude/toggle", json={"enabled": True}).raise_for_status()
     msgs = listen(svc, 1.0)[0]
-    ude = _gui(msgs, "GuiCheckboxMessage", "UDE on")
+    ude = gui(msgs, "GuiCheckboxMessage", "UDE on")
     for kind, label in [("GuiDropdownMessage", "Trajectory"), ("GuiDropdownMessage", "Checkpoint"),
                         ("GuiButtonMessage", "Reset"), ("GuiButtonMessage", "Gust"),
                         ("GuiSliderMessage", "Speed"), ("GuiSliderMessage", "Wind [m/s]")]:
-        _gui(msgs, kind, label)
+        gui(msgs, kind, label)
     assert sum(m["type"] == "GuiUplotMessage" for _, m in msgs) == 3  # the errors, the UDE, the certificate
     assert any(m["type"] == "GuiMarkdownMessage" for _, m in msgs)
     # A client flips the switch: the sim follows, the API reports it.
@@ -200,7 +145,7 @@ def test_gui_controls_drive_the_sim(svc):
     api.post("/reset", json={"trajectory": "figure8"}).raise_for_status()
     msgs = listen(svc, 1.0)[0]
     uuid = {
-        label: _gui(msgs, kind, label)["uuid"]
+        label: gui(msgs, kind, label)["uuid"]
         for kind, label in [
             ("GuiSliderMessage", "Wind towards [deg]"),
             ("GuiSliderMessage", "Wind [m/s]"),
@@ -249,10 +194,10 @@ def test_panel_flies_a_shipped_scenario_and_sets_turbulence(svc):
     api = httpx.Client(base_url=svc.api_url, timeout=10)
     api.post("/reset", json={"trajectory": "figure8"}).raise_for_status()
     msgs = listen(svc, 1.0)[0]
-    pick = _gui(msgs, "GuiDropdownMessage", "Scenario")
+    pick = gui(msgs, "GuiDropdownMessage", "Scenario")
     assert "wind_ramp" in pick["props"]["options"]
-    fly_btn = _gui(msgs, "GuiButtonMessage", "fly scenario")["uuid"]
-    turb = _gui(msgs, "GuiSliderMessage", "Turbulence W20 [m/s]")["uuid"]
+    fly_btn = gui(msgs, "GuiButtonMessage", "fly scenario")["uuid"]
+    turb = gui(msgs, "GuiSliderMessage", "Turbulence W20 [m/s]")["uuid"]
 
     def act(uuid: str, value) -> None:
         listen(svc, 0.3, send=[{"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": value}}])
@@ -290,7 +235,7 @@ def test_a_browser_opens_framed_on_the_bodies(svc):
 
 
 def test_follow_payload_moves_the_camera_with_it(svc):
-    follow = _gui(listen(svc, 0.5)[0], "GuiCheckboxMessage", "Follow payload")
+    follow = gui(listen(svc, 0.5)[0], "GuiCheckboxMessage", "Follow payload")
     try:
         msgs = listen(svc, 1.5, send=[{"type": "GuiUpdateMessage", "uuid": follow["uuid"], "updates": {"value": True}}])[0]
         looks = _camera(msgs, "SetCameraLookAtMessage", "look_at", initial=False)

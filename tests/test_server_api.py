@@ -23,6 +23,9 @@ from server.checkpoints import FALLBACK_NAME
 from server.testing import models_copy, wait_until
 
 
+pytestmark = pytest.mark.xdist_group("server_api")  # its module-scoped service starts once, on one worker
+
+
 @pytest.fixture(scope="module")
 def svc(tmp_path_factory):
     models = models_copy(tmp_path_factory.mktemp("models"))

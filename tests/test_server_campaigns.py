@@ -13,7 +13,7 @@ import httpx
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from test_scene import _gui, listen
+from support import gui, listen
 
 from sim_core.campaign import run_campaign, spec
 
@@ -24,6 +24,9 @@ from server.testing import is_our_child, models_copy, wait_until
 TINY = {"scenarios": 8, "duration": 0.5, "seed": 5, "arms": [{"name": "UDE on", "ude": True}, {"name": "UDE off", "ude": False}]}
 LONG = {**TINY, "duration": 30.0}  # flies for a while: something to cancel
 DONE_TIMEOUT_S = 300.0
+
+
+pytestmark = pytest.mark.xdist_group("server_campaigns")  # its module-scoped service starts once, on one worker
 
 
 @pytest.fixture(scope="module")
@@ -182,7 +185,7 @@ def test_delete_cancels_a_running_campaign(svc, api):
 @pytest.mark.slow
 def test_panel_starts_a_campaign_and_draws_its_bands(svc, api):
     msgs = listen(svc, 1.0)[0]
-    uuid = {label: _gui(msgs, kind, label)["uuid"] for kind, label in [
+    uuid = {label: gui(msgs, kind, label)["uuid"] for kind, label in [
         ("GuiNumberMessage", "Scenarios"), ("GuiNumberMessage", "Duration [s]"), ("GuiButtonMessage", "Start campaign")]}
     listen(svc, 0.3, send=[
         {"type": "GuiUpdateMessage", "uuid": uuid["Scenarios"], "updates": {"value": 8}},

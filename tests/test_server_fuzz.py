@@ -27,6 +27,9 @@ SCHEMATHESIS = Path(sys.executable).parent / "schemathesis"
 MAX_EXAMPLES = 15
 
 
+pytestmark = pytest.mark.xdist_group("server_fuzz")  # its module-scoped service starts once, on one worker
+
+
 @pytest.fixture(scope="module")
 def service(tmp_path_factory):
     with Service(api_port=0, viser_port=0, models_dir=models_copy(tmp_path_factory.mktemp("models"))) as s:

@@ -92,6 +92,9 @@ def test_a_lost_evaluator_is_reported_and_its_row_released():
     assert ring.settled == ring.count and np.isnan(ring.arrays(signals=CCM)["ccm_max_eig"]).all()
 
 
+pytestmark = pytest.mark.xdist_group("server_monitor")  # its module-scoped service starts once, on one worker
+
+
 @pytest.fixture(scope="module")
 def svc(tmp_path_factory):
     """One service (one evaluator process) for the module, flying the shipped default."""

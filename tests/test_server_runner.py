@@ -15,6 +15,9 @@ from server.runner import Conflict, LoopNotRunning, Runner
 from server.testing import wait_until
 
 
+pytestmark = pytest.mark.xdist_group("server_runner")  # its module-scoped service starts once, on one worker
+
+
 @pytest.fixture(scope="module")
 def model_and_info():
     return ckpt.load_named(ckpt.MODELS_DIR, ckpt.FALLBACK_NAME)

@@ -30,6 +30,9 @@ from server.schemas import DisturbanceRequest
 from server.testing import models_copy, wait_until
 
 
+pytestmark = pytest.mark.xdist_group("server_scenario")  # its module-scoped service starts once, on one worker
+
+
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
     folder = models_copy(tmp_path_factory.mktemp("models"))

@@ -66,6 +66,9 @@ def test_the_copy_of_a_ring_follows_appends_late_fills_and_wraps():
     _same(fresh, again[1])
 
 
+pytestmark = pytest.mark.xdist_group("server_simproc")  # its module-scoped service starts once, on one worker
+
+
 @pytest.fixture(scope="module")
 def svc(tmp_path_factory):
     with Service(api_port=0, viser_port=0, models_dir=models_copy(tmp_path_factory.mktemp("models")), monitor=False) as s:

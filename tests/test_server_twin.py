@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import json
-import shutil
+import time
 
 import httpx
 import numpy as np
 import pytest
 
 from server.app import Service
-from server.checkpoints import DEFAULT_NAME, FALLBACK_NAME, MODELS_DIR
+from server.checkpoints import DEFAULT_NAME, FALLBACK_NAME
 from server.testing import models_copy, wait_until
+
+
+pytestmark = pytest.mark.xdist_group("server_twin")  # its module-scoped service starts once, on one worker
 
 
 @pytest.fixture(scope="module")
@@ -77,13 +80,18 @@ def test_fork_state_traces_and_end(api):
     assert twin["checkpoint"]["name"] == FALLBACK_NAME
     wait_until(lambda: state(api)["t"] > twin["forked_at_t"] + 1.0, timeout=30, what="1 s of lockstep")
     s = state(api)
-    assert s["twin"]["alive"] and len(s["twin"]["drone_pos"]) == 3 and s["twin"]["errors"] is not None
+    assert s["twin"]["alive"] and len(s["twin"]["drone_pos"]) == 3
     tr = api.get("/traces", params={"run": "twin", "signals": "x,payload_error"}).json()
-    main = api.get("/traces", params={"signals": "x", "since": twin["forked_at_t"] - 1e-9}).json()
+    main = api.get("/traces", params={"signals": "x,x_ref", "since": twin["forked_at_t"] - 1e-9}).json()
     assert tr["t"][0] == pytest.approx(twin["forked_at_t"]) and len(tr["x"][0]) == 18
     n = min(len(tr["t"]), len(main["t"]))
     assert tr["t"][:n] == main["t"][:n], "the twin's rows are not at the main run's times"
     assert tr["x"][0] == main["x"][0], "the fork did not copy the state"
+    # the twin flies the main run's reference: its error is its own payload against the main run's x_ref
+    x_twin, x_ref = np.asarray(tr["x"][:n]), np.asarray(main["x_ref"][:n])
+    np.testing.assert_allclose(np.asarray(tr["payload_error"][:n]), x_twin[:, :3] - x_ref[:, :3], rtol=0, atol=1e-12)
+    # UDE off in the twin only: the two runs part (the UDE acts from the fork's first step on)
+    assert np.abs(x_twin[-1] - np.asarray(main["x"][n - 1])).max() > 1e-9
     csv = api.get("/traces", params={"run": "twin", "format": "csv"})
     assert csv.status_code == 200 and csv.text.startswith("t,payload_error_0")
     assert api.delete("/twin").json() == {"ended": True}
@@ -98,7 +106,9 @@ def test_second_fork_replaces_first_and_reset_pause_speed_act_on_both(api):
     assert r.json()["twin"]["variant"] == {"attitude": False, "checkpoint": FALLBACK_NAME}
     api.post("/pause").raise_for_status()
     a = state(api)
-    assert a["t"] == pytest.approx(a["t"])
+    time.sleep(0.3)  # 30 steps at speed 1 had it flown on
+    b = state(api)
+    assert b["t"] == a["t"] and b["x"] == a["x"] and b["twin"]["x"] == a["twin"]["x"], "paused, yet a run moved"
     tw = api.get("/traces", params={"run": "twin", "signals": "x"}).json()
     assert tw["t"][-1] == pytest.approx(a["t"] - 0.01), "the twin is not at the main run's time when paused"
     api.post("/resume").raise_for_status()
@@ -118,8 +128,7 @@ def test_second_fork_replaces_first_and_reset_pause_speed_act_on_both(api):
 
 @pytest.fixture(scope="module")
 def fast(tmp_path_factory):
-    models = models_copy(tmp_path_factory.mktemp("models_fast"))
-    shutil.copy(MODELS_DIR / DEFAULT_NAME, models / DEFAULT_NAME)  # the shipped default controller
+    models = models_copy(tmp_path_factory.mktemp("models_fast"), default=True)  # the shipped default controller
     with Service(api_port=0, viser_port=0, models_dir=models, checkpoint=DEFAULT_NAME, compile=True) as s:
         with httpx.Client(base_url=s.api_url, timeout=30.0) as c:
             yield c
@@ -162,12 +171,12 @@ def test_paper_effect_live_ude_off_twin_drifts(fast):
     fast.post("/reset", json={"trajectory": "figure8", "seed": 0}).raise_for_status()
     fast.post("/ude/toggle", json={"enabled": True}).raise_for_status()
     fast.post("/speed", json={"speed": 10.0}).raise_for_status()
-    run_to(fast, 9.8)
-    fast.post("/speed", json={"speed": 1.0}).raise_for_status()  # the fork's request lands within 0.5 s of sim time
     run_to(fast, 10.0)
+    fast.post("/pause").raise_for_status()  # forked while paused: at the state's time, however long the request takes
+    t_fork = state(fast)["t"]
     fork = fast.post("/twin", json={"variant": {"ude_enabled": False}}).json()["twin"]
-    assert 10.0 <= fork["forked_at_t"] < 10.5
-    fast.post("/speed", json={"speed": 10.0}).raise_for_status()
+    assert fork["forked_at_t"] == t_fork
+    fast.post("/resume").raise_for_status()
     run_to(fast, fork["forked_at_t"] + 30.0)
     fast.post("/pause").raise_for_status()
     s = state(fast)

@@ -12,7 +12,7 @@ import socket
 import pytest
 import torch
 
-from conftest import REPO
+from support import REPO
 from sim_core.sweep import results, spec
 from sim_core.sweep.trial import METRIC
 from slungsim.cli import main

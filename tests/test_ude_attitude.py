@@ -16,8 +16,8 @@ from sim_core.closed_loop import ClosedLoop
 from sim_core.integrate import rk4
 from sim_core.params import NoiseParams, PhysicalParams, UDEParams, preset
 
-from conftest import REPO
-from test_dynamics import random_states
+from support import REPO
+from support import random_states
 
 P = PhysicalParams()
 

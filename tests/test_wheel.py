@@ -17,9 +17,9 @@ import pytest
 
 from server.testing import spawn_serve, wait_until
 
-from conftest import REPO
+from support import REPO
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("wheel")]  # one worker builds the wheel once
 
 
 def _run(cmd: list, *, cwd: Path, timeout: int = 600) -> subprocess.CompletedProcess:

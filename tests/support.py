@@ -1,0 +1,165 @@
+"""Helpers the test modules share: where the recorded data lies, a checkpoint no loader may
+read, the CLI run in-process, a viser websocket client, made-up states and flights.
+
+Test modules import these from here, never from one another, so each runs alone."""
+
+from __future__ import annotations
+
+import asyncio
+import atexit
+import contextlib
+import io
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import torch
+import viser
+import websockets
+import zstandard
+
+from sim_core.params import preset
+from sim_core.reference import nominal_state
+
+from server.testing import with_buffers
+
+REPO = Path(__file__).resolve().parents[1]
+# The authors' checkpoint and their recorded traces (tests/data/README.md says what each holds)
+DATA = REPO / "tests" / "data"
+AUTHORS = DATA / "acc2026_model_best.pth.tar"
+# The shipped default controller, the one `slungsim serve` flies
+DEFAULT = REPO / "models" / "ccm_default.pt"
+PHYSICAL = preset("paper").physical
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+
+
+class PickledController(torch.nn.Module):
+    """A whole module saved with torch.save: loading it would run this file's code."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.net = torch.nn.Sequential(torch.nn.Linear(30, 8), torch.nn.Tanh(), torch.nn.Linear(8, 9))
+
+
+def _pickled_module() -> Path:
+    root = Path(tempfile.mkdtemp(prefix="slungsim-tests-"))
+    atexit.register(shutil.rmtree, root, ignore_errors=True)
+    path = root / "pickled_module.pth.tar"
+    torch.save(PickledController(), path)
+    return path
+
+
+# A checkpoint that only unpickling arbitrary code could read: every loader must refuse it.
+PICKLED = _pickled_module()
+
+
+def slungsim(*args) -> subprocess.CompletedProcess:
+    """``slungsim ARGS`` in this process (a fresh interpreter costs seconds of torch import per
+    call): its exit code and what it wrote. ``test_the_console_entry_point`` runs the real one."""
+    from slungsim.cli import main
+
+    out, err, threads = io.StringIO(), io.StringIO(), torch.get_num_threads()
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = main([str(a) for a in args])
+    finally:
+        torch.set_num_threads(threads)  # main sets the threads for its batch
+    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
+
+
+def random_states(n: int, seed: int = 0) -> torch.Tensor:
+    """(n, 18) float64 states spread over the model's domain."""
+    g = torch.Generator().manual_seed(seed)
+    u = lambda *s: 2 * torch.rand(*s, generator=g, dtype=torch.float64) - 1  # noqa: E731
+    return torch.cat([3 * u(n, 3), 0.6 * u(n, 6), 2.5 * u(n, 3), 0.5 * u(n, 6)], -1)
+
+
+def made_up_traces(seconds: float = 2.0, dt: float = 0.01) -> dict[str, np.ndarray]:
+    """A made-up flight: the nominal hover state sliding along x at 0.5 m/s, cables swinging."""
+    t = np.arange(0.0, seconds + dt / 2, dt)
+    x = np.tile(nominal_state(PHYSICAL).numpy(), (len(t), 1))
+    x[:, 0] = 0.5 * t
+    x[:, 3] += 0.05 * np.sin(t)  # cable 1's projection: the drones move unevenly
+    x_ref = x.copy()
+    x_ref[:, 1] += 0.02  # 2 cm off the reference
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (len(t), 3))
+    q[:, 0], q[:, 3] = np.cos(0.1 * t), np.sin(0.1 * t)  # drone 1 yaws
+    return {"t": t, "x": x, "x_ref": x_ref, "attitude": np.concatenate([q, np.zeros((len(t), 9))], 1)}
+
+
+# ----- a viser client speaking the wire protocol -----
+
+CAMERA = {
+    "type": "ViewerCameraMessage",
+    "wxyz": [1.0, 0.0, 0.0, 0.0],
+    "position": [3.0, 3.0, 3.0],
+    "fov": 1.0,
+    "near": 0.01,
+    "far": 100.0,
+    "image_height": 480,
+    "image_width": 640,
+    "look_at": [0.0, 0.0, 0.0],
+    "up_direction": [0.0, 0.0, 1.0],
+}
+
+
+def decode(frame: bytes) -> list[dict]:
+    """One server frame: [inner size][zstd size][zstd msgpack][8-aligned raw buffers]."""
+    n_inner = int.from_bytes(frame[0:8], "little")
+    n_zstd = int.from_bytes(frame[8:16], "little")
+    inner = msgspec.msgpack.decode(zstandard.ZstdDecompressor().decompress(frame[16 : 16 + n_zstd], max_output_size=n_inner))
+    buffers, off = [], 16 + n_zstd
+    for n in inner["binaryBufferLengths"]:
+        off += (8 - off % 8) % 8
+        buffers.append(frame[off : off + n])
+        off += n
+
+    return [with_buffers(m, buffers) for m in inner["messages"]]
+
+
+async def _listen(url: str, seconds: float, send: list[dict] | None = None) -> list[tuple[float, dict]]:
+    """(arrival time, message) for everything a client receives in ``seconds``."""
+    out: list[tuple[float, dict]] = []
+    async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
+        await ws.send(msgspec.msgpack.encode(CAMERA))  # viser registers a client on its first camera
+        for m in send or []:
+            await ws.send(msgspec.msgpack.encode(m))
+        end = time.monotonic() + seconds
+        while (left := end - time.monotonic()) > 0:
+            try:
+                frame = await asyncio.wait_for(ws.recv(), left)
+            except asyncio.TimeoutError:
+                break
+            out += [(time.monotonic(), m) for m in decode(frame)]
+    return out
+
+
+def listen(svc, seconds: float, *, clients: int = 1, send: list[dict] | None = None):
+    """What each of ``clients`` websocket clients of svc's scene receives in ``seconds``; the first sends ``send``."""
+    url = svc.viser_url.replace("http://", "ws://")
+
+    async def all_of_them():
+        return await asyncio.gather(*(_listen(url, seconds, send if i == 0 else None) for i in range(clients)))
+
+    return asyncio.run(all_of_them())
+
+
+def gui(msgs, kind: str, label: str) -> dict:
+    """The last GUI message of ``kind`` labelled ``label``."""
+    found = [m for _, m in msgs if m["type"] == kind and m.get("props", {}).get("label") == label]
+    assert found, f"no {kind} {label!r}"
+    return found[-1]
