@@ -88,6 +88,35 @@ def random_states(n: int, seed: int = 0) -> torch.Tensor:
     return torch.cat([3 * u(n, 3), 0.6 * u(n, 6), 2.5 * u(n, 3), 0.5 * u(n, 6)], -1)
 
 
+def contraction_by_autograd(model, x: torch.Tensor, x_ref: torch.Tensor, u_ref: torch.Tensor, *, lam: float, p=PHYSICAL) -> dict:
+    """The contraction condition at B states built from scratch, by autograd on the closed loop
+    F(x) = f(x) + G(x) u(x, x_ref, u_ref) of ``dynamics.control_affine`` (checked against an
+    Euler-Lagrange derivation in test_dynamics.py) and on the model's dual metric W(x); none of
+    the certifier's code. x, x_ref (B, 18), u_ref (B, 9), float64 model -> (B,) each of:
+    rate, the largest generalised eigenvalue of (Q, W) with Q = -dW/dt + A W + W A^T (the
+    condition at lam: rate < -2 lam); max_eig, the largest eigenvalue of the paper's P-form
+    W^-1 (Q + 2 lam W) W^-1; energy, e^T W^-1 e with e = x - x_ref."""
+    from sim_core.dynamics import control_affine
+
+    out: dict[str, list] = {"rate": [], "max_eig": [], "energy": []}
+    for xi, xr, ur in zip(x, x_ref, u_ref):
+        def F(z, xr=xr, ur=ur):
+            f, G, _ = control_affine(z[None], p)
+            return (f + (G @ model.control(z[None], xr[None], ur[None]).unsqueeze(-1)).squeeze(-1))[0]
+
+        A = torch.autograd.functional.jacobian(F, xi)
+        W, dW = torch.autograd.functional.jvp(lambda z: model.metric(z[None])[0], xi, F(xi))
+        Q = -dW + A @ W + W @ A.T
+        Rinv = torch.linalg.inv(torch.linalg.cholesky(W))
+        out["rate"].append(torch.linalg.eigvalsh(Rinv @ Q @ Rinv.T)[-1])
+        M = torch.linalg.inv(W)
+        P_form = M @ (Q + 2 * lam * W) @ M
+        out["max_eig"].append(torch.linalg.eigvalsh(0.5 * (P_form + P_form.T))[-1])
+        e = xi - xr
+        out["energy"].append(e @ torch.linalg.solve(W, e))
+    return {k: torch.stack(v).detach() for k, v in out.items()}
+
+
 def made_up_traces(seconds: float = 2.0, dt: float = 0.01) -> dict[str, np.ndarray]:
     """A made-up flight: the nominal hover state sliding along x at 0.5 m/s, cables swinging."""
     t = np.arange(0.0, seconds + dt / 2, dt)

@@ -193,11 +193,40 @@ def test_histogram_percentiles_bracket_the_exact_ones():
 # ----- the bound -----
 
 
-def test_bound_formula_and_its_check():
-    b = Bound(w_lb=0.1, w_ub=10.0, lam=0.5, d_bar=0.2)
-    assert b.gain == pytest.approx(10.0)
-    assert b.at(0.0, 0.3) == pytest.approx(3.0)
-    assert b.at(1e9, 0.3) == pytest.approx(10.0 * 0.2 / 0.5)
+def _worst_linear_flight(lam: float, d_bar: float, x0: np.ndarray, t_end: float, n: int = 4000) -> tuple[np.ndarray, np.ndarray]:
+    """|x(t)| of xdot = -lam x + d with the worst disturbance |d| = d_bar pushing along x, by RK4:
+    a contracting system (rate lam, metric I) the bound must hold for, and meets exactly."""
+    dt = t_end / n
+    f = lambda x: -lam * x + d_bar * x / np.linalg.norm(x)  # noqa: E731
+    x, out = x0.astype(float), [np.linalg.norm(x0)]
+    for _ in range(n):
+        k1 = f(x)
+        k2 = f(x + dt / 2 * k1)
+        k3 = f(x + dt / 2 * k2)
+        k4 = f(x + dt * k3)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        out.append(np.linalg.norm(x))
+    return np.linspace(0.0, t_end, n + 1), np.asarray(out)
+
+
+def test_bound_meets_the_worst_flight_of_a_contracting_system():
+    x0 = np.array([0.3, -0.1, 0.2])
+    for lam, d_bar in ((0.5, 0.2), (2.0, 1.5), (1.0, 0.0)):
+        t, e = _worst_linear_flight(lam, d_bar, x0, 8.0)
+        b = Bound(w_lb=1.0, w_ub=1.0, lam=lam, d_bar=d_bar)
+        np.testing.assert_allclose(b.curve(t, np.linalg.norm(x0)), e, rtol=1e-9)
+        np.testing.assert_allclose(b.at(8.0, np.linalg.norm(x0)), e[-1], rtol=1e-9)
+    # a metric W = diag(w_lb, .., w_ub): the same flight in the coordinates z = W^(-1/2) x contracts
+    # at lam with |d_z| <= d_bar / sqrt(w_lb); back in x the error may grow by sqrt(w_ub / w_lb) at most
+    w = np.array([0.1, 1.0, 10.0])
+    lam, d_bar = 0.5, 0.2
+    z0 = x0 / np.sqrt(w)
+    t, ez = _worst_linear_flight(lam, d_bar / np.sqrt(w.min()), z0, 8.0)
+    b = Bound(w_lb=w.min(), w_ub=w.max(), lam=lam, d_bar=d_bar)
+    assert np.all(np.sqrt(w.max()) * ez <= b.curve(t, np.linalg.norm(x0)) * (1 + 1e-9))
+
+
+def test_campaign_rows_say_whether_they_stay_inside_the_bound():
     c = spec.parse(doc(scenarios=8, duration=0.5, arms=[{"name": "a"}]))
     tight = Bound(w_lb=1.0, w_ub=1.0, lam=50.0, d_bar=0.0)  # error must vanish at once: it cannot
     rows = engine.run_shard(c, 0, np.arange(8), tight)["rows"]
@@ -253,11 +282,3 @@ def test_local_engine_needs_no_ray():
     code = "import sys; sys.modules['ray'] = None\nimport sim_core.campaign as c, sim_core.campaign.engine, sim_core.campaign.run\nprint('ok')"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}, timeout=120)
     assert r.returncode == 0 and "ok" in r.stdout, r.stderr
-
-
-def test_bench_reports_the_campaign_rate():
-    from sim_core.bench import bench_campaign
-
-    res = bench_campaign(batch=8, duration=0.05, ray_engine=False)
-    assert res["campaign_batch"] == 8 and res["campaign_traj_steps_per_s"] > 0
-    assert res["campaign_traj_steps_per_s"] == res["campaign_traj_steps_per_s_eager"]

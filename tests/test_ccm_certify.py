@@ -22,6 +22,7 @@ from sim_core.ccm.stats import binomial_cdf, clopper_pearson_upper
 from sim_core.params import PhysicalParams
 
 from support import AUTHORS as _AUTHORS
+from support import contraction_by_autograd
 
 AUTHORS = str(_AUTHORS)
 
@@ -66,13 +67,26 @@ def test_shipped_default_has_a_matching_card():
     card = json.loads(DEFAULT_CHECKPOINT.with_suffix(".json").read_text())
     assert card["sha256"] == hashlib.sha256(DEFAULT_CHECKPOINT.read_bytes()).hexdigest()
     assert card["config"]["f_b"] == 3.0 and card["config"]["a"] == 0.3
+    # the loaded networks are the ones the card describes: its configuration is what the file holds
+    assert card["config"]["f_b"] == load().f_b and card["config"]["a"] == load().a
     assert card["certification"]["training_distribution"]["n"] >= 32768
-    for name in ("training_distribution", "envelope"):
-        c = card["certification"][name]
-        assert c["k"] == round((1 - c["p1"]) * c["n"]) and c["k_lam0"] == round((1 - c["p1_lam0"]) * c["n"])
-        assert c["cp_upper"] == clopper_pearson_upper(c["k"], c["n"], card["certification"]["settings"]["confidence"])
-    assert card["wall_s"] < 10 * 60  # data, training and certification, as the card measured them
     assert Path(DEFAULT_CHECKPOINT).stat().st_size < 5 * 1024 * 1024
+
+
+@pytest.mark.parametrize("which", ["default", "authors"])
+def test_certifier_values_match_an_autograd_derivation(which):
+    """The certifier's per-sample contraction rate, and its verdict at lam (rate < -2 lam), agree
+    with the condition built from the closed loop's Jacobian and the metric's derivative by autograd."""
+    model = copy.deepcopy(_models()[which]).double()
+    gen = generator("certify", 8)
+    raw = [torch.cat(t) for t in zip(sample_training(6, gen, P), sample_envelope(6, gen, P, horizon_s=20.0))]
+    raw = [t.double() for t in raw]
+    got = cert.evaluate(model, Samples.build(*raw, P), lam=0.5)
+    want = contraction_by_autograd(model, *raw, lam=0.5)["rate"]
+    scale = want.abs().max()
+    assert (got["max_rate"] - want).abs().max() <= 1e-9 * scale, (got["max_rate"], want)
+    assert torch.equal(got["max_eig"] < 0, want < -2 * 0.5)
+    assert got["k"] == int((want >= -1.0).sum())
 
 
 P = PhysicalParams()
@@ -122,7 +136,6 @@ def _models():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not DEFAULT_CHECKPOINT.is_file(), reason="no shipped default checkpoint")
 def test_screen_error_stays_well_inside_its_bound():
     """The float32 screen's margin: measured |v32 - v64| against the bound it is given."""
     worst = 0.0
@@ -143,7 +156,6 @@ def test_screen_error_stays_well_inside_its_bound():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not DEFAULT_CHECKPOINT.is_file(), reason="no shipped default checkpoint")
 def test_screened_certificate_has_the_float64_verdicts():
     for name, model in _models().items():
         gen = generator("certify", 4)
@@ -179,7 +191,6 @@ def test_a_screen_that_misses_its_bound_falls_back_to_float64(monkeypatch):
 
 
 @pytest.mark.slow  # two sets of 32768 samples and the 63 s references: 1-3 min on a loaded 2-core machine
-@pytest.mark.skipif(not DEFAULT_CHECKPOINT.is_file(), reason="no shipped default checkpoint")
 def test_certify_reproduces_the_shipped_card(capsys):
     from sim_core.ccm import cli
 

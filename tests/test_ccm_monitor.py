@@ -15,10 +15,9 @@ from sim_core.params import PhysicalParams, preset
 from sim_core.reference import TRAJECTORIES, ReferenceStream
 from sim_core.run import certificate_signals, simulate
 
-from support import AUTHORS
+from support import AUTHORS, contraction_by_autograd
 
 P = PhysicalParams()
-needs_default = pytest.mark.skipif(not DEFAULT_CHECKPOINT.is_file(), reason="no shipped default checkpoint")
 
 
 def _points(n: int = 48):
@@ -27,7 +26,6 @@ def _points(n: int = 48):
     return tuple(torch.cat(v) for v in zip(*parts))
 
 
-@needs_default
 def test_monitor_gives_the_certifiers_numbers_at_the_same_points():
     x, x_ref, u_ref = _points()
     for model in (load(), load_checkpoint(AUTHORS, f_b=5.0)[0]):
@@ -44,7 +42,6 @@ def test_monitor_gives_the_certifiers_numbers_at_the_same_points():
     assert not torch.allclose(certificate(ours, x, x_ref, u_ref, lam=0.0).max_eig, certificate(ours, x, x_ref, u_ref).max_eig)
 
 
-@needs_default
 def test_shipped_default_certifies_every_reference_with_zero_error():
     model = load()
     for name in TRAJECTORIES:
@@ -92,7 +89,6 @@ def test_trace_certificate_keeps_the_batch_layout():
     assert (m.f_b, m.a, model.f_b) == (2.0, 0.1, 5.0)  # a copy; the loaded model is untouched
 
 
-@needs_default
 def test_simulate_writes_the_certificate_into_its_npz(tmp_path):
     from slungsim.cli import main
 
@@ -103,9 +99,10 @@ def test_simulate_writes_the_certificate_into_its_npz(tmp_path):
     assert d["ccm_max_eig"].shape == (n,) and d["ccm_energy"].shape == (n,)
     # what the monitor gives at the recorded states with the loop's k*
     ff = ReferenceStream("circle", P, 0.01).rollout(n)[1]
-    ref = certificate(load(), torch.as_tensor(d["x"]), torch.as_tensor(d["x_ref"]), ff)
-    assert np.allclose(d["ccm_max_eig"], ref.max_eig.numpy(), rtol=0, atol=1e-12)
-    assert np.allclose(d["ccm_energy"], ref.energy.numpy(), rtol=1e-12, atol=1e-15)
+    ref = contraction_by_autograd(load().double(), torch.as_tensor(d["x"]), torch.as_tensor(d["x_ref"]), ff.double(), lam=0.5)
+    eig = ref["max_eig"].numpy()
+    np.testing.assert_allclose(d["ccm_max_eig"], eig, rtol=0, atol=1e-8 * np.abs(eig).max())
+    np.testing.assert_allclose(d["ccm_energy"], ref["energy"].numpy(), rtol=1e-8, atol=1e-15)
     assert d["ccm_energy"][0] == 0.0  # the run starts on the reference
     out2 = tmp_path / "u.npz"
     assert main(["simulate", "--duration", "0.05", "--out", str(out2), "--quiet", "--no-certificate"]) == 0

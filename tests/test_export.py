@@ -9,7 +9,6 @@ import base64
 import json
 import math
 import re
-from pathlib import Path
 
 import httpx
 import msgspec
@@ -20,7 +19,6 @@ import zstandard
 
 from sim_core.dynamics import drone_positions
 from sim_core.params import preset
-from sim_core.reference import nominal_state
 
 from server.app import Service
 from server.camera import FOV_RAD, VIEW_DIRECTION, framing

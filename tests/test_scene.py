@@ -2,17 +2,12 @@
 
 from __future__ import annotations
 
-import asyncio
 import time
 
 import httpx
-import msgspec
 import numpy as np
 import pytest
 import torch
-import viser
-import websockets
-import zstandard
 
 from sim_core.ccm.checkpoint import load_checkpoint, save_checkpoint
 from sim_core.params import preset
@@ -22,7 +17,7 @@ from server.checkpoints import FALLBACK_NAME
 from server.scene import ASSETS, load_obj
 from server.testing import models_copy, wait_until
 
-from support import decode, gui, listen
+from support import gui, listen
 
 CABLE_LENGTH = preset("paper").physical.l
 
@@ -240,7 +235,7 @@ def test_follow_payload_moves_the_camera_with_it(svc):
         msgs = listen(svc, 1.5, send=[{"type": "GuiUpdateMessage", "uuid": follow["uuid"], "updates": {"value": True}}])[0]
         looks = _camera(msgs, "SetCameraLookAtMessage", "look_at", initial=False)
         payloads = np.asarray([p for _, p in updates(msgs, "SetPositionMessage", "/payload", "position")])
-        assert len(looks) > 10, f"{len(looks)} camera moves in 1.5 s"
+        assert len(looks) >= 3, f"{len(looks)} camera moves in 1.5 s"  # it follows (how often: the frame rate, a benchmark)
         # each time the camera looks at where the payload is drawn: exactly, but for the updates
         # viser drops from a client's queue when a newer position of the same node overtakes them
         gaps = np.asarray([np.linalg.norm(payloads - look, axis=1).min() for look in looks])

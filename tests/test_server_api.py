@@ -44,8 +44,11 @@ def api(svc):
 
 @pytest.fixture
 def fresh(api):
-    """A fresh figure-8 run at 1x with the UDE on, before and after the test."""
-    api.post("/reset", json={"trajectory": "figure8", "seed": 0}).raise_for_status()
+    """A fresh figure-8 run of the authors' networks at 1x with the UDE on and no twin, before
+    the test, whatever the test before it left behind (a swap, a pause, a failure half-way)."""
+    api.delete("/twin").raise_for_status()
+    api.post("/checkpoints/load", json={"name": FALLBACK_NAME}).raise_for_status()
+    api.post("/reset", json={"trajectory": "figure8", "seed": 0, "plant": {}}).raise_for_status()
     api.post("/speed", json={"speed": 1.0}).raise_for_status()
     api.post("/ude/toggle", json={"enabled": True}).raise_for_status()
     yield api
@@ -71,7 +74,8 @@ def detail(r: httpx.Response) -> str:
 # ----- reading -----
 
 
-def test_health_docs_and_state(api):
+def test_health_docs_and_state(fresh):
+    api = fresh
     assert api.get("/health").json()["status"] == "ok"
     assert api.get("/docs").status_code == 200
     paths = api.get("/openapi.json").json()["paths"]
@@ -233,8 +237,8 @@ def test_malformed_json(api):
 def test_unparsable_body_is_a_documented_400(api):
     paths = api.get("/openapi.json").json()["paths"]
     for path in ("/reset", "/speed", "/ude/toggle", "/disturbance", "/checkpoints/load"):
-        r = api.post(path, content=b"\xff\xfe", headers={"content-type": "application/json"})
-        assert r.status_code in (400, 422), (path, r.text)
+        r = api.post(path, content=b"\xff\xfe", headers={"content-type": "application/json"})  # not UTF-8
+        assert r.status_code == 400, (path, r.text)
         assert str(r.status_code) in paths[path]["post"]["responses"], path
 
 

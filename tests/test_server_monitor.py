@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from sim_core.ccm import DEFAULT_CHECKPOINT
-from sim_core.ccm.monitor import certificate, flown_model
+from sim_core.ccm.monitor import flown_model
 from sim_core.closed_loop import ClosedLoop, StepRecord
 from sim_core.params import preset
 from sim_core.reference import reference_feedforward
@@ -27,9 +27,10 @@ from server.encode import TraceBodies
 from server.monitor import EVALUATOR_NICE, LiveMonitor
 from server.testing import models_copy, wait_until
 
+from support import contraction_by_autograd
+
 PARAMS = preset("paper")
 CCM = list(CERTIFICATE_SIGNALS)
-needs_default = pytest.mark.skipif(not DEFAULT_CHECKPOINT.is_file(), reason="no shipped default checkpoint")
 
 
 def _no_nan(text: str):
@@ -39,11 +40,12 @@ def _no_nan(text: str):
     return json.loads(text, parse_constant=refuse)
 
 
-def _recomputed(model, d: dict, trajectory: str):
-    """certificate() at the rows' x, x* and the feed-forward k*(t) of the trajectory."""
+def _derived(model, d: dict, trajectory: str) -> dict:
+    """The condition at the rows' x, x* and k*(t), built by autograd (support.contraction_by_autograd)."""
     k = reference_feedforward(trajectory, torch.as_tensor(d["t"]), PARAMS.physical)
     c = PARAMS.controller
-    return certificate(flown_model(model, f_b=c.f_b, a=c.a), torch.as_tensor(d["x"]), torch.as_tensor(d["x_ref"]), k)
+    m = flown_model(model, f_b=c.f_b, a=c.a)
+    return contraction_by_autograd(m, torch.as_tensor(d["x"]), torch.as_tensor(d["x_ref"]), k.double(), lam=0.5)
 
 
 def test_a_held_row_is_filled_late_and_its_block_is_not_cached():
@@ -124,7 +126,6 @@ def _settled(svc) -> None:
     wait_until(lambda: r.latest.status.monitor.evaluations == filled(), timeout=5, what="/state to show it")
 
 
-@needs_default
 def test_live_numbers_are_the_certifiers_at_the_flown_steps_and_follow_a_swap(svc, api):
     r = svc.runner
     default, _ = ckpt.load_named(svc.models_dir, DEFAULT_CHECKPOINT.name)
@@ -147,9 +148,10 @@ def test_live_numbers_are_the_certifiers_at_the_flown_steps_and_follow_a_swap(sv
     before, after = done & (d["t"] < t_swap), done & (d["t"] >= t_swap)
     for model, rows in ((default, before), (authors, after)):
         sub = {k: v[rows] for k, v in d.items()}
-        ref = _recomputed(model, sub, "figure8")
-        np.testing.assert_allclose(sub["ccm_max_eig"], ref.max_eig.numpy(), rtol=0, atol=1e-12)
-        np.testing.assert_allclose(sub["ccm_energy"], ref.energy.numpy(), rtol=1e-10, atol=1e-15)
+        ref = _derived(model, sub, "figure8")
+        eig = ref["max_eig"].numpy()
+        np.testing.assert_allclose(sub["ccm_max_eig"], eig, rtol=0, atol=1e-8 * np.abs(eig).max())
+        np.testing.assert_allclose(sub["ccm_energy"], ref["energy"].numpy(), rtol=1e-8, atol=1e-15)
     # the shipped default certifies the figure-8 start; the authors' networks do not (f_b = 3)
     assert (d["ccm_max_eig"][before] < 0).all() and (d["ccm_max_eig"][after] > 0).all()
     assert m.violations == after.sum() > 0
@@ -157,7 +159,6 @@ def test_live_numbers_are_the_certifiers_at_the_flown_steps_and_follow_a_swap(sv
     assert (m.t, m.ccm_max_eig, m.ccm_energy) == (d["t"][last], d["ccm_max_eig"][last], d["ccm_energy"][last])
 
 
-@needs_default
 def test_the_authors_checkpoint_reports_violations_in_state(api):
     api.post("/checkpoints/load", json={"name": ckpt.FALLBACK_NAME}).raise_for_status()
     api.post("/reset", json={"trajectory": "hover"}).raise_for_status()
@@ -168,7 +169,6 @@ def test_the_authors_checkpoint_reports_violations_in_state(api):
     assert m["every_steps"] == 10 and m["rate_hz"] > 0 and m["error"] is None
 
 
-@needs_default
 def test_traces_serve_the_certificate_in_json_and_csv(svc, api):
     api.post("/reset", json={"trajectory": "figure8"}).raise_for_status()
     wait_until(lambda: api.get("/state").json()["monitor"]["evaluations"] >= 3, timeout=60, what="3 evaluations")

@@ -11,7 +11,7 @@ import threading
 import pytest
 
 from server import priority
-from server.testing import wait_until
+from server.testing import ROOT, wait_until
 
 FIFO_ALLOWED = hasattr(os, "sched_setscheduler") and os.geteuid() == 0 and (os.cpu_count() or 1) >= priority.MIN_CPUS
 
@@ -74,10 +74,43 @@ def test_fifo_for_the_thread_only_not_its_children():
     assert _policy() == os.SCHED_OTHER  # the test's own thread was never touched
 
 
-@pytest.mark.skipif(FIFO_ALLOWED, reason="runs where SCHED_FIFO is refused")
+# The child drops root's rights once its modules are loaded (the interpreter may live where a
+# plain user cannot read): no groups, uid and gid nobody, so no CAP_SYS_NICE, and an
+# RLIMIT_RTPRIO of 0, so that no real-time priority is allowed either.
+REFUSED = """
+import os, resource, threading
+from server import priority
+resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
+if os.geteuid() == 0:
+    os.setgroups([])
+    os.setgid(65534)
+    os.setuid(65534)
+out = {}
+def run():
+    out["said"] = priority.ask_realtime(3)
+    out["policy"] = os.sched_getscheduler(0)
+t = threading.Thread(target=run)
+t.start()
+t.join()
+print(os.geteuid(), out["said"], out["policy"], sep="\\n")
+"""
+
+
 def test_fifo_refused_is_said():
-    said = _in_thread(lambda: priority.ask_realtime(3))
-    assert said.startswith("normal (")
+    """Where SCHED_FIFO is refused (a user's process): said, and the thread left at normal priority.
+    Run in a child without root's rights, so that it runs as root (CI) too."""
+    r = subprocess.run(
+        [sys.executable, "-c", REFUSED], capture_output=True, text=True, timeout=120, cwd="/",
+        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
+    )
+    assert r.returncode == 0, r.stderr
+    uid, said, policy = r.stdout.splitlines()
+    assert int(uid) != 0
+    if (os.cpu_count() or 1) >= priority.MIN_CPUS:
+        assert said == "normal (SCHED_FIFO refused: needs root or CAP_SYS_NICE)"
+    else:
+        assert said.startswith("normal (one CPU")
+    assert int(policy) & ~os.SCHED_RESET_ON_FORK == os.SCHED_OTHER
 
 
 def test_runner_reports_how_its_sim_thread_is_scheduled():

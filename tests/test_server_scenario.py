@@ -191,7 +191,7 @@ def test_a_recording_past_its_limit_is_refused_with_the_reason(fresh, runner):
     assert fresh.get("/recording", params={"format": "json"}).status_code == 200
 
 
-def test_the_command_limit_stops_the_record_not_the_run(runner):
+def test_the_command_limit_stops_the_record_not_the_run(fresh, runner):  # fresh: a run whose record has room
     live = runner.call(lambda: runner._live)
     loop = runner.loop
     assert live.stopped is None

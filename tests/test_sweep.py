@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import socket
 
 import pytest
@@ -243,11 +242,10 @@ def local_ray():
 
 @pytest.mark.slow
 @pytest.mark.xdist_group("ray")  # one local Ray instance at a time on a small machine
-def test_two_trials_ranked_by_envelope_p1_and_the_best_checkpoint_certifies_as_its_card(local_ray, tmp_path):
+def test_two_trials_ranked_by_envelope_p1_and_the_best_checkpoint_has_its_card(local_ray, tmp_path):
     import pyarrow.parquet as pq
 
     import sim_core.ccm
-    from sim_core.ccm import certify as cert
     from sim_core.sweep import run_sweep
 
     seed = _seed_with([POOR, GOOD])  # the better trial is the second: the rank is not the index
@@ -273,13 +271,8 @@ def test_two_trials_ranked_by_envelope_p1_and_the_best_checkpoint_certifies_as_i
     assert card["platform"].endswith(f"{sw.cpus_per_trial} threads")
     model = sim_core.ccm.load(tmp_path / "best.pt")
     assert model.metric_hidden == rows[0]["metric_hidden"]
-    again = cert.public(cert.certify(model, samples=256, lam=0.5, seed=seed, horizon_s=2.0))
-    for name in ("training_distribution", "envelope"):
-        got, want = again[name], card["certification"][name]
-        for k in ("n", "p1", "p1_lam0", "p2", "k", "k_lam0", "cp_upper", "cp_upper_lam0"):
-            assert got[k] == want[k], (name, k)
-        for q, v in want["max_eig_quantiles"].items():
-            assert math.isclose(got["max_eig_quantiles"][q], v, rel_tol=1e-6, abs_tol=1e-9)
+    # the card's figures are the trial's (the certifier itself is checked against an independent
+    # derivation in test_ccm_certify.py): the one file, the one set of numbers
     assert card["certification"]["envelope"]["p1"] == rows[0]["p1_envelope"]
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["best"]["trial"] == 1 and summary["certified"] == 2

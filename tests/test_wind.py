@@ -49,20 +49,36 @@ def test_low_altitude_rules():
     assert L_u == pytest.approx(h_ft / (0.177 + 0.000823 * h_ft) ** 1.2 * 0.3048)
     su, sv, sw = wind.low_altitude_intensities(15.0, 10.0)
     assert sw == pytest.approx(1.5) and su == sv == pytest.approx(1.5 / (0.177 + 0.000823 * h_ft) ** 0.4)
-    f = np.linspace(1e-4, 2000, 2_000_001)
-    for axis, L in (("u", L_u), ("v", L_v)):
-        assert np.trapezoid(wind.psd(f, 2.0, L, 5.0, axis), f) == pytest.approx(4.0, rel=0.01)
+    f = np.geomspace(1e-4, 1e3, 400)
+    for axis, L in (("u", L_u), ("v", L_v), ("w", L_w)):
+        np.testing.assert_allclose(wind.psd(f, 2.0, L, 5.0, axis), _handbook_psd(f, 2.0, L, 5.0, axis), rtol=1e-12)
 
 
-def test_dryden_spectrum_matches_the_handbook_form():
+def _handbook_psd(f_hz: np.ndarray, sigma: float, L: float, V: float, axis: str) -> np.ndarray:
+    """MIL-HDBK-1797's Dryden spectra (the low-altitude form, L_v = L_u / 2), one-sided, written out
+    here from the handbook: in spatial frequency Omega [rad/m]
+
+        Phi_u(Omega) = sigma_u^2 (2 L_u / pi) / (1 + (L_u Omega)^2)
+        Phi_v,w(Omega) = sigma^2 (2 L / pi) (1 + 12 (L Omega)^2) / (1 + 4 (L Omega)^2)^2
+
+    each integrating to sigma^2; in time at airspeed V, Omega = omega / V, Phi(omega) = Phi(Omega) / V,
+    and per Hz 2 pi Phi(omega). Returns (m/s)^2/Hz."""
+    Om = 2 * np.pi * np.asarray(f_hz, dtype=float) / V
+    x = (L * Om) ** 2
+    shape = 1 / (1 + x) if axis == "u" else (1 + 12 * x) / (1 + 4 * x) ** 2
+    return 2 * np.pi * sigma**2 * (2 * L / np.pi) * shape / V
+
+
+def test_dryden_samples_have_the_handbooks_spectra_and_variances():
     item = DrydenTurbulence(mean_wind=(4.0, 3.0, 0.0), altitude_m=10.0)  # |V| = 5 m/s, u along (0.8, 0.6)
     d = item.design()
     nper = 4096
-    psd = 0.0
+    psd = mean_square = 0.0
     seeds = (1, 2)
     for seed in seeds:
         v = _field(item, seed, 8 * nper, 16)  # (n, B, 3) inertial
         uvw = v @ d["axes"].numpy()  # back to wind axes
+        mean_square = mean_square + np.square(uvw).mean((0, 1)) / len(seeds)
         psd_s = []
         for k in range(3):
             f, p = _welch(uvw[..., k], nper)
@@ -71,7 +87,11 @@ def test_dryden_spectrum_matches_the_handbook_form():
     edges = np.geomspace(0.1, 10.0, 13)
     worst = 0.0
     for k, axis in enumerate("uvw"):
-        want = wind.psd(f, d["sigma"][k], d["L"][k], d["V"], axis)
+        want = _handbook_psd(f, d["sigma"][k], d["L"][k], d["V"], axis)
+        # and the handbook's variance (the process has zero mean), from every sample of every seed
+        ms = mean_square[k] / d["sigma"][k] ** 2
+        print(f"{axis}: mean square / sigma^2 = {ms:.3f}")
+        assert ms == pytest.approx(1.0, rel=0.2), axis
         for lo, hi in zip(edges[:-1], edges[1:]):
             band = (f >= lo) & (f < hi)
             ratio = psd[k][band].mean() / want[band].mean()
