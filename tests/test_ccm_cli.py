@@ -85,8 +85,9 @@ def test_training_leaves_the_callers_thread_count(tmp_path):
 
 
 def test_resume_continues_to_the_same_result(tmp_path, monkeypatch):
-    # hard steps on: the pool of hard samples must be saved and restored as well
-    cfg = train_mod.TrainConfig(**{**TINY, "epochs": 2, "certify_samples": 0, "hard_steps": 2, "hard_batch": 16})
+    # hard steps on: the pool of hard samples must be saved and restored as well; the eager loss
+    # (what is saved and restored does not depend on the step kind, and its build would take most of the time)
+    cfg = train_mod.TrainConfig(**{**TINY, "epochs": 2, "certify_samples": 0, "hard_steps": 2, "hard_batch": 16, "compile": False})
     straight = tmp_path / "straight.pt"
     train_mod.train(cfg, straight, progress=False)
 

@@ -3,6 +3,7 @@ the two scripts in examples/."""
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 
@@ -66,7 +67,12 @@ def test_example_figure8(tmp_path):
     r = _example("figure8.py", "--duration", "3", "--out", "f8.png", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     on, off = (float(line.split("final payload error ")[1].split(" cm")[0]) for line in r.stdout.splitlines()[:2])
-    assert on < off  # after 3 s the UDE has already taken out much of the constant disturbance
+    # what it prints is what the library flies (the same 3 s, in this process)
+    for ude, printed in ((True, on), (False, off)):
+        tr = sim_core.simulate("figure8", duration=3.0, params="paper", checkpoint=sim_core.ccm.load(), ude=ude).to_npz_dict()
+        assert printed == pytest.approx(100 * np.linalg.norm(tr["payload_error"][-1]), abs=0.006)
+    # after 3 s the UDE has already taken out much of the constant disturbance: a third or less of the error left
+    assert on < off / 3, (on, off)
     assert (tmp_path / "f8.png").stat().st_size > 10_000
 
 
@@ -78,7 +84,12 @@ def test_example_random_initial_errors(tmp_path):
     assert lines["scenarios that left the model's domain"].strip() == "0 of 16"
     initial = float(lines["initial payload error"].split("mean ")[1].split(" cm")[0]) * 10
     final = float(lines["final payload error"].split("mean ")[1].split(" mm")[0])
-    assert final < initial  # converging (mm against mm)
+    # the initial errors are the box draw the example documents (uniform, +-0.5 m on the payload, seed 0)
+    box = (2 * torch.rand(16, 18, generator=torch.Generator().manual_seed(0), dtype=torch.float64) - 1)[:, :3] * 0.5
+    assert initial == pytest.approx(1000 * float(box.norm(dim=1).mean()), abs=0.51)  # printed to 0.1 cm
+    # converging at least at the certified contraction rate lam = 0.5 (mm against mm)
+    lam = sim_core.preset("paper").ccm.lam
+    assert final < initial * math.exp(-lam * 3.0), (initial, final)
 
 
 @pytest.mark.slow

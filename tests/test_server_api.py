@@ -237,7 +237,9 @@ def test_malformed_json(api):
 def test_unparsable_body_is_a_documented_400(api):
     paths = api.get("/openapi.json").json()["paths"]
     for path in ("/reset", "/speed", "/ude/toggle", "/disturbance", "/checkpoints/load"):
-        r = api.post(path, content=b"\xff\xfe", headers={"content-type": "application/json"})  # not UTF-8
+        # not UTF-8, nor the UTF-16/32 that JSON's decoder detects by the first bytes (b"\xff\xfe" is
+        # UTF-16's mark: decoded, then refused as JSON with a 422, as test_malformed_json's is)
+        r = api.post(path, content=b"\xff", headers={"content-type": "application/json"})
         assert r.status_code == 400, (path, r.text)
         assert str(r.status_code) in paths[path]["post"]["responses"], path
 

@@ -1,20 +1,15 @@
-"""``serve`` as a real process: prints both URLs, flies at once, stops cleanly on Ctrl-C."""
+"""``serve``: as a real process it prints both URLs, flies at once and stops cleanly on Ctrl-C; what it
+refuses before it starts (bad arguments, a busy port) is run in this process."""
 
 from __future__ import annotations
 
 import signal
 import socket
-import subprocess
-import sys
 
 import httpx
 import pytest
 
-from server.testing import ROOT, spawn_serve, wait_until
-
-
-def _run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "server.app", *args], cwd=ROOT, capture_output=True, text=True, timeout=60)
+from server.testing import spawn_serve, wait_until
 
 
 def _port(url: str) -> int:
@@ -45,27 +40,39 @@ def test_sigint_stops_everything_and_frees_both_ports():
             sock.listen()
 
 
-@pytest.mark.slow
-def test_bad_arguments_are_refused_with_a_reason():
-    proc = _run("--api-port", "0", "--viser-port", "0", "--checkpoint", "../secret")
-    assert proc.returncode == 2 and "outside models/" in proc.stderr, proc.stdout + proc.stderr
-    proc = _run("--trajectory", "spiral")
-    assert proc.returncode == 2 and "invalid choice" in proc.stderr, proc.stderr
+def _serve_here(monkeypatch, capsys, *args: str) -> tuple[int, str]:
+    """``python -m server.app ARGS`` run in this process, for what it refuses before it starts
+    anything: (exit code, stderr). Its signal handlers stay out of the test process."""
+    import server.app as app
+
+    monkeypatch.setattr(signal, "signal", lambda *a: None)
+    try:
+        code = app.main(list(args))
+    except SystemExit as e:  # argparse's refusals
+        code = e.code
+    return code, capsys.readouterr().err
 
 
-def test_a_busy_port_is_an_error_not_a_silent_move():
+def test_bad_arguments_are_refused_with_a_reason(monkeypatch, capsys):
+    code, err = _serve_here(monkeypatch, capsys, "--api-port", "0", "--viser-port", "0", "--checkpoint", "../secret")
+    assert code == 2 and "outside models/" in err, err
+    code, err = _serve_here(monkeypatch, capsys, "--trajectory", "spiral")
+    assert code == 2 and "invalid choice" in err, err
+
+
+def test_a_busy_port_is_an_error_not_a_silent_move(monkeypatch, capsys):
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        proc = _run("--api-port", "0", "--viser-port", str(port))
-    assert proc.returncode == 2 and f"{port}" in proc.stderr, proc.stdout + proc.stderr
+        code, err = _serve_here(monkeypatch, capsys, "--api-port", "0", "--viser-port", str(port))
+    assert code == 2 and f"{port}" in err, err
 
 
 @pytest.mark.parametrize("flag", ["--api-port", "--viser-port"])
-def test_port_range(flag):
-    proc = _run(flag, "70000")
-    assert proc.returncode == 2 and "outside 0..65535" in proc.stderr
+def test_port_range(flag, monkeypatch, capsys):
+    code, err = _serve_here(monkeypatch, capsys, flag, "70000")
+    assert code == 2 and "outside 0..65535" in err, err
 
 
 def test_a_failed_compile_falls_back_to_the_eager_step(monkeypatch):
@@ -80,5 +87,8 @@ def test_a_failed_compile_falls_back_to_the_eager_step(monkeypatch):
 
     monkeypatch.setattr(simhost, "ClosedLoop", NoCompiler)
     svc = app.Service(api_port=0, viser_port=0, compile=True, sim_process=False)
-    assert not svc.runner._loop.compiled
-    assert any("compiled step unavailable" in w and "C++ compiler" in w for w in svc.runner.latest.status.warnings)
+    try:
+        assert not svc.runner._loop.compiled
+        assert any("compiled step unavailable" in w and "C++ compiler" in w for w in svc.runner.latest.status.warnings)
+    finally:
+        svc.stop()
