@@ -210,9 +210,26 @@ def test_panel_starts_a_campaign_and_draws_its_bands(svc, api):
     assert {"UDE on p50", "UDE off p95", "UDE on bound", "UDE off max"} <= set(labels)
     data = chart["props"]["data"]
     assert len(data) == len(labels) and all(len(d) == len(data[0]) for d in data)
-    if job.summary["arms"]["UDE on"]["inside_bound_fraction"] == 1.0:  # then the median is below the bound
-        bound = np.asarray(data[labels.index("UDE on bound")])
-        assert np.all(bound >= np.asarray(data[labels.index("UDE on p50")]))
+    # the chart draws the campaign's files: its bands, and the paper's bound (written out here) for
+    # each arm's largest initial error with the bound's numbers from the summary
+    import pyarrow.parquet as pq
+
+    bands = pq.read_table(job.folder / "bands.parquet").to_pydict()
+    e0 = pq.read_table(job.table_path(), columns=["arm", "e0_norm"]).to_pydict()
+    for arm in ("UDE on", "UDE off"):
+        rows = [i for i, a in enumerate(bands["arm"]) if a == arm]
+        t = np.asarray(bands["t"])[rows]
+        np.testing.assert_allclose(np.asarray(data[0], dtype=float), t)
+        b = job.summary["bound"][arm]
+        e_max = max(e for a, e in zip(e0["arm"], e0["e0_norm"]) if a == arm)
+        decay = np.exp(-b["lam"] * t)
+        want = np.sqrt(b["w_ub"] / b["w_lb"]) * (e_max * decay + b["d_bar"] * (1 - decay) / b["lam"])
+        np.testing.assert_allclose(np.asarray(data[labels.index(f"{arm} bound")], dtype=float), want, rtol=1e-6)  # float32 on the wire
+        p50 = np.asarray(bands["p50"], dtype=float)[rows]
+        drawn = np.asarray(data[labels.index(f"{arm} p50")], dtype=float)
+        ok = np.isfinite(p50) & (p50 > 0)
+        assert ok.sum() > len(t) // 2
+        np.testing.assert_allclose(drawn[ok], p50[ok], rtol=1e-6)
     texts = [m["props"].get("_markdown", "") for _, m in msgs if m["type"] == "GuiMarkdownMessage"]
     texts += [m["updates"]["_markdown"] for _, m in msgs if m["type"] == "GuiUpdateMessage" and "_markdown" in m["updates"]]
     assert any(f"campaign `{job.id}`" in t and "inside the bound" in t for t in texts), texts
