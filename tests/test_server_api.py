@@ -236,12 +236,14 @@ def test_malformed_json(api):
 
 def test_unparsable_body_is_a_documented_400(api):
     paths = api.get("/openapi.json").json()["paths"]
-    for path in ("/reset", "/speed", "/ude/toggle", "/disturbance", "/checkpoints/load"):
-        # not UTF-8, nor the UTF-16/32 that JSON's decoder detects by the first bytes (b"\xff\xfe" is
-        # UTF-16's mark: decoded, then refused as JSON with a 422, as test_malformed_json's is)
-        r = api.post(path, content=b"\xff", headers={"content-type": "application/json"})
+    # not UTF-8, nor the UTF-16/32 that JSON's decoder detects by the first bytes (b"\xff\xfe" is
+    # UTF-16's mark: decoded, then refused as JSON with a 422, as test_malformed_json's is)
+    unparsable = {path: (b"\xff", "application/json") for path in ("/reset", "/speed", "/ude/toggle", "/disturbance")}
+    unparsable["/checkpoints/load"] = (b"--x\r\nno headers, no end", "multipart/form-data; boundary=x")  # a broken form
+    for path, (body, kind) in unparsable.items():
+        r = api.post(path, content=body, headers={"content-type": kind})
         assert r.status_code == 400, (path, r.text)
-        assert str(r.status_code) in paths[path]["post"]["responses"], path
+        assert "400" in paths[path]["post"]["responses"], path
 
 
 def test_405_names_every_method_of_the_path(api):

@@ -3,9 +3,10 @@ exactly ``schemathesis run URL/openapi.json --checks all``, must find nothing.
 
 --checks all holds the checks an earlier Python-API fuzz here ran (no 5xx, response schema and
 content type conformance) and adds status codes, headers, Allow, positive and negative data.
-It runs from the repository root so that schemathesis.toml applies: the operations whose
+It reads the repository's schemathesis.toml (``--config-file``): the operations whose
 schema-valid bodies can still be refused with a documented 422 (a physically impossible x0, a
-file that is not a checkpoint, a campaign naming a checkpoint that the models folder lacks).
+file that is not a checkpoint, a campaign naming a checkpoint that the models folder lacks). It
+runs in a temporary folder, so that nothing it writes lands in the repository.
 """
 
 from __future__ import annotations
@@ -40,10 +41,10 @@ def service(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_schemathesis_finds_nothing(service):
-    cmd = [str(SCHEMATHESIS), "run", f"{service.api_url}/openapi.json", "--checks", "all"]
+def test_schemathesis_finds_nothing(service, tmp_path):
+    cmd = [str(SCHEMATHESIS), "--config-file", str(ROOT / "schemathesis.toml"), "run", f"{service.api_url}/openapi.json", "--checks", "all"]
     r = subprocess.run(
-        [*cmd, "--max-examples", str(MAX_EXAMPLES)], cwd=ROOT, capture_output=True, text=True, timeout=300
+        [*cmd, "--max-examples", str(MAX_EXAMPLES)], cwd=tmp_path, capture_output=True, text=True, timeout=300
     )
     out = r.stdout + r.stderr
     m = re.search(r"(\d+) generated, (\d+) passed", out)
