@@ -14,16 +14,9 @@ from PIL import Image
 from server.app import Service
 from server.testing import models_copy, wait_until
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
+from support import CHROMIUM
+from support import CHROMIUM_ARGS as ARGS
+
 
 pytestmark = [
     pytest.mark.browser,

@@ -29,16 +29,95 @@ def test_the_shipped_scenarios_are_there():
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
-def test_each_shipped_scenario_flies(path):
+def test_each_shipped_scenario_starts(path):
+    """Each shipped file loads and flies its first steps (past its first event when that is
+    early); test_each_shipped_scenario_does_what_it_says flies each to its end."""
     sc = load_scenario(path)
     assert sc.name and sc.description
-    # short, but past the first event when that is early
     first = min((ev.at for ev in sc.events), default=0.0)
     T = min(sc.duration, (first if first <= 5 else 0.0) + 0.3)
     tr, log = run_scenario(sc, duration=T)
     assert bool(tr.alive.all()) and tr.count == round(T / 0.01)
     assert np.isfinite(tr.to_npz_dict()["x"]).all()
     assert [e.step for e in log] == [round(ev.at / 0.01) for ev in sorted(sc.events, key=lambda e: e.at) if ev.at / 0.01 < tr.count]
+
+
+def _window(t: np.ndarray, e: np.ndarray, a: float, b: float) -> np.ndarray:
+    return e[(t >= a) & (t < b)]
+
+
+def _figure8_paper(t, e, d):
+    # UDE on against the constant delta_c (and noise until 31.5 s): the payload held on the path
+    assert _window(t, e, 20, 63).max() < 0.02
+    assert _window(t, e, 55, 63).mean() < 0.005
+
+
+def _gust(t, e, d):
+    # hover; the same 1.2 N gust twice: with the UDE off at 5 s, with it on at 20 s
+    before = _window(t, e, 3, 5).mean()
+    off_peak = _window(t, e, 5, 10).max() - before
+    on_peak = _window(t, e, 20, 25).max() - _window(t, e, 18, 20).mean()
+    print(f"gust peaks above the level before: UDE off {off_peak * 100:.2f} cm, UDE on {on_peak * 100:.2f} cm")
+    assert off_peak > 0.01 and on_peak < 0.5 * off_peak
+    # and after the second gust, with the UDE on, the payload is back on its reference
+    assert _window(t, e, 28, 30).mean() < max(2 * _window(t, e, 18, 20).mean(), 0.002)
+
+
+def _wind_ramp(t, e, d):
+    # UDE on: the 6 m/s wind's drag is estimated and taken out as it ramps, holds and goes
+    assert _window(t, e, 5, 40).max() < 0.05
+    assert _window(t, e, 35, 40).mean() < 0.01
+
+
+def _dryden(t, e, d):
+    # UDE on through light turbulence and a 5 m/s mean wind: tracked, never lost
+    assert _window(t, e, 10, 63).max() < 0.05
+
+
+def _checkpoint_swap(t, e, d):
+    # the shipped networks track to under a cm; from 20 s the authors' networks (f_b 3, a 0.3)
+    # leave a larger error (the monitor sees them violate the contraction condition)
+    default, authors = _window(t, e, 10, 20).mean(), _window(t, e, 30, 40).mean()
+    print(f"mean error: ccm_default {default * 100:.2f} cm, acc2026_authors {authors * 100:.2f} cm")
+    assert default < 0.01 and authors > 2 * default
+
+
+def _heavy_payload(t, e, d):
+    # a 30 % heavier payload, UDE off: a steady error, the payload sagging below its path ...
+    sag = _window(t, d["payload_error"][:, 2], 10, 31.5)
+    assert _window(t, e, 10, 31.5).min() > 0.05 and sag.max() < -0.05
+    # ... then the UDE on at 31.5 s takes the extra weight out: settled within 15 s
+    assert _window(t, e, 45, 63).max() < 0.01
+
+
+WHAT_EACH_IS_FOR = {
+    "figure8_paper": _figure8_paper,
+    "gust_payload_ude_off_then_on": _gust,
+    "wind_ramp": _wind_ramp,
+    "dryden_turbulence": _dryden,
+    "checkpoint_swap": _checkpoint_swap,
+    "heavy_payload": _heavy_payload,
+}
+
+
+def test_every_shipped_scenario_has_its_check():
+    assert set(WHAT_EACH_IS_FOR) == {p.stem for p in SHIPPED}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_each_shipped_scenario_does_what_it_says(path):
+    """Flown to its end, headless, on the compiled step (a few ms less a step than the eager one,
+    over up to 6,300 steps): every event applied, and what its description says it shows."""
+    sc = load_scenario(path)
+    tr, log = run_scenario(sc, compile=True)
+    d = tr.to_npz_dict()
+    assert bool(tr.alive.all()) and tr.count == round(sc.duration / 0.01)
+    assert len(log) == len(sc.events)
+    t, e = d["t"], np.linalg.norm(d["payload_error"], axis=-1)
+    print(path.stem, "mean | max payload error [cm] per 5 s:",
+          " ".join(f"{a}:{100 * _window(t, e, a, a + 5).mean():.2f}|{100 * _window(t, e, a, a + 5).max():.2f}" for a in range(0, int(sc.duration), 5)))
+    WHAT_EACH_IS_FOR[path.stem](t, e, d)
 
 
 TIMELINE = """
