@@ -30,6 +30,9 @@ FIFO_ALLOWED = hasattr(os, "sched_setscheduler") and os.geteuid() == 0 and (os.c
 HEAVY = {"physical": {"m_p": 1.69}}  # heavy_payload.yaml's plant: 30 % over the model's 1.3 kg
 # a compiled step and a rounding-different eager replay part by far less than this on a contracting loop
 REPLAY_ATOL = 1e-6
+# A request that needs a new compiled step may wait for its build: minutes on a loaded 2-core
+# machine. How long it may take is the realtime tests' business; here it only must not hang.
+BUILD_TIMEOUT_S = 600.0
 
 
 def serve_options(models) -> dict:
@@ -68,7 +71,7 @@ def api(shipped):
     with httpx.Client(base_url=shipped.api_url, timeout=60.0) as c:
         c.delete("/twin").raise_for_status()
         c.post("/checkpoints/load", json={"name": DEFAULT_NAME}).raise_for_status()
-        c.post("/reset", json={"trajectory": "figure8", "seed": 0, "plant": {}}).raise_for_status()
+        c.post("/reset", json={"trajectory": "figure8", "seed": 0, "plant": {}}, timeout=BUILD_TIMEOUT_S).raise_for_status()
         c.post("/ude/toggle", json={"enabled": True}).raise_for_status()
         c.post("/speed", json={"speed": 1.0}).raise_for_status()
         c.post("/resume")  # a fresh run flies at once; harmless when it already does
@@ -116,9 +119,9 @@ def test_it_flies_as_shipped(shipped, api, tmp_path):
 def test_plant_reset_ude_disturbances_and_swap_fly_as_the_library_does(api, models, tmp_path):
     """A 30 % heavier payload by POST /reset, the UDE off then on, a push, a wind, a checkpoint swap:
     the live traces are the headless replay of the run's recording, and each change shows."""
-    r = api.post("/reset", json={"plant": HEAVY, "seed": 3})
-    assert r.status_code == 200, r.text
-    assert state(api)["plant"] == HEAVY
+    r = api.post("/reset", json={"plant": HEAVY, "seed": 3}, timeout=BUILD_TIMEOUT_S)
+    assert r.status_code in (200, 202), r.text  # done, or accepted while a step for the plant builds
+    wait_until(lambda: state(api)["plant"] == HEAVY, timeout=120, what="the heavy plant flying")
     api.post("/ude/toggle", json={"enabled": False}).raise_for_status()
     api.post("/speed", json={"speed": 4.0}).raise_for_status()
     run_to(api, 3.0)
@@ -165,9 +168,9 @@ def test_plant_reset_ude_disturbances_and_swap_fly_as_the_library_does(api, mode
 
 def test_new_params_scenario_heavy_payload(api):
     """POST /scenario heavy_payload: its plant and UDE-off start, its UDE-on event at 31.5 s, its end."""
-    r = api.post("/scenario", json={"name": "heavy_payload"})
-    assert r.status_code == 200, r.text
-    s = state(api)
+    r = api.post("/scenario", json={"name": "heavy_payload"}, timeout=BUILD_TIMEOUT_S)
+    assert r.status_code in (200, 202), r.text  # done, or accepted while a step for its plant builds
+    s = wait_until(lambda: (s := state(api))["scenario"] and s, timeout=120, what="the scenario flying")
     assert s["plant"] == HEAVY and s["ude_enabled"] is False and s["scenario"]["name"] == "heavy-payload"
     api.post("/speed", json={"speed": 8.0}).raise_for_status()
     s = wait_until(lambda: (s := state(api))["scenario"]["finished"] and s, timeout=300, what="the scenario's end")
@@ -182,7 +185,7 @@ def test_new_params_scenario_heavy_payload(api):
 def test_attitude_off_twin_flies_beside_the_run(api):
     api.post("/speed", json={"speed": 2.0}).raise_for_status()
     run_to(api, 1.0)
-    r = api.post("/twin", json={"variant": {"attitude": False}})
+    r = api.post("/twin", json={"variant": {"attitude": False}}, timeout=BUILD_TIMEOUT_S)
     assert r.status_code in (200, 202), r.text
     tw = wait_until(lambda: (s := state(api))["twin"] and s["twin"]["alive"] and s["t"] > s["twin"]["forked_at_t"] + 1.0 and s["twin"],
                     timeout=120, what="the twin flying 1 s")
