@@ -140,7 +140,7 @@ def test_plant_reset_ude_disturbances_and_swap_fly_as_the_library_does(api, mode
     s = state(api)
     assert s["ude_enabled"] is True and s["plant"] == HEAVY
 
-    live = api.get("/traces", params={"signals": "x,x_ref,ude_T_hat"}).json()
+    live = api.get("/traces", params={"signals": "x,x_ref"}).json()
     x, x_ref = np.asarray(live["x"]), np.asarray(live["x_ref"])
     assert len(live["t"]) == s["step"] and live["t"][0] == 0.0
     rec = recording(api, tmp_path)
@@ -158,12 +158,13 @@ def test_plant_reset_ude_disturbances_and_swap_fly_as_the_library_does(api, mode
     off = t < 3.0
     # UDE off: nothing takes the extra 3.8 N of weight out, the payload sags below its reference
     assert (x[off, 2] - x_ref[off, 2])[t[off] > 1.0].mean() < (nominal[off, 2] - x_ref[off, 2])[t[off] > 1.0].mean() - 1e-3
-    # UDE on: its estimate grows from where it was switched on
-    ude = np.linalg.norm(np.asarray(live["ude_T_hat"]), axis=1)
-    assert ude[(t > 3.5) & (t < 4.0)].mean() > 2 * ude[(t > 2.5) & (t < 3.0)].mean()
-    for cut in (2, 3, 4):  # no push/wind, no wind, no swap
-        other = replay(rec.model_copy(update={"commands": rec.commands[:cut]}), models_dir=models, compile=False)
-        assert np.abs(other[0].to_npz_dict()["x"] - x).max() > 1e-4, cut
+    cuts = {}
+    for cut in (1, 2, 3, 4):  # the UDE left off, no push nor wind, no wind, no swap
+        cuts[cut] = replay(rec.model_copy(update={"commands": rec.commands[:cut]}), models_dir=models, compile=False)[0].to_npz_dict()["x"]
+        assert np.abs(cuts[cut] - x).max() > 1e-4, cut
+    # UDE on from 3 s: it takes the sag out, which the run left with the UDE off keeps
+    late = (t > 3.5) & (t < 4.0)
+    assert (x[late, 2] - x_ref[late, 2]).mean() > (cuts[1][late, 2] - x_ref[late, 2]).mean() + 1e-3
 
 
 def test_new_params_scenario_heavy_payload(api):
