@@ -17,9 +17,12 @@ PAYLOAD_TOL = 1e-3  # m, max |x_p - recorded x_p| over the run
 REFERENCE_TOL = 0.5e-3  # m, max |x* - recorded x*| over the whole reference state
 
 
-def run_like_authors(trajectory: str, ude_on: bool) -> tuple[dict, dict]:
-    """Our run and the recording (both dicts of arrays, one row per step)."""
+def run_like_authors(trajectory: str, ude_on: bool, steps: int | None = None, compile: bool = True) -> tuple[dict, dict]:
+    """Our run and the recording (both dicts of arrays, one row per step; the first ``steps``
+    of the recording's when given)."""
     golden = dict(np.load(DATA / f"golden_{trajectory}_ude_{'on' if ude_on else 'off'}.npz"))
+    if steps is not None:
+        golden = {k: v[..., :steps] if k == "ude_perp_err" else v[:steps] if v.ndim and len(v) == len(golden["t"]) else v for k, v in golden.items()}
     p = preset("acc2026-code")
     p = p.model_copy(
         update={
@@ -29,7 +32,7 @@ def run_like_authors(trajectory: str, ude_on: bool) -> tuple[dict, dict]:
     )
     model, _ = load_checkpoint(DATA / "acc2026_model_best.pth.tar", f_b=5.0)
     # compiled: 63 s in seconds; it agrees with the eager step to ~1e-8 (test_compiled_step)
-    cl = ClosedLoop(p, model, trajectory=trajectory, x0=torch.tensor(golden["xinit"]), compile=True)
+    cl = ClosedLoop(p, model, trajectory=trajectory, x0=torch.tensor(golden["xinit"]), compile=compile)
     tr = cl.run(len(golden["t"])).to_npz_dict()
     return tr, golden
 
@@ -55,3 +58,15 @@ def test_reproduces_authors_traces(trajectory, ude_on):
     # and the recording's headline figure, the final error, follows
     err = np.linalg.norm(tr["payload_error"], axis=1)
     assert abs(err[-1] - np.linalg.norm(g["x"][-1, :3] - g["xstar"][-1, :3])) < 2e-3
+
+
+@pytest.mark.parametrize("trajectory", ["hover", "circle"])
+def test_the_estimator_follows_the_recording_from_its_first_steps(trajectory):
+    """The first 2 s with the UDE on, eagerly: the estimator's outputs and the payload against
+    the authors' recording (the 63 s runs are the slow tier's)."""
+    tr, g = run_like_authors(trajectory, True, steps=200, compile=False)
+    assert tr["x"].shape == g["x"].shape == (200, 18)
+    assert np.abs(tr["ude_T_hat"][2:] - g["ude_T_hat"][2:]).max() < 0.01
+    assert np.abs(tr["ude_perp_err"][2:].T - g["ude_perp_err"][:, 2:]).max() < 0.01
+    assert np.linalg.norm(tr["x"][:, :3] - g["x"][:, :3], axis=1).max() <= PAYLOAD_TOL
+    assert np.abs(g["ude_T_hat"][199]).max() > 0.1  # the estimate has moved: the check is not of zeros
