@@ -78,7 +78,7 @@ def test_training_leaves_the_callers_thread_count(tmp_path):
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        train_mod.train(train_mod.TrainConfig(**{**TINY, "threads": 2, "certify_samples": 0}), tmp_path / "m.pt", progress=False)
+        train_mod.train(train_mod.TrainConfig(**{**TINY, "threads": 2, "certify_samples": 0, "compile": False}), tmp_path / "m.pt", progress=False)
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
