@@ -47,9 +47,11 @@ def _window(t: np.ndarray, e: np.ndarray, a: float, b: float) -> np.ndarray:
 
 
 def _figure8_paper(t, e, d):
-    # UDE on against the constant delta_c (and noise until 31.5 s): the payload held on the path
-    assert _window(t, e, 20, 63).max() < 0.02
-    assert _window(t, e, 55, 63).mean() < 0.005
+    # UDE on against the constant delta_c and the noise: the payload held on the path to a few mm ...
+    assert _window(t, e, 10, 30).mean() < 0.005
+    # ... the noise's end at 31.5 s a step in the disturbance, which the estimator takes out again
+    assert _window(t, e, 31.5, 35).max() > 2 * _window(t, e, 25, 31.5).max()
+    assert _window(t, e, 40, 63).max() < 0.005
 
 
 def _gust(t, e, d):
