@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from sim_core.ccm import DEFAULT_CHECKPOINT, load
+from sim_core.ccm import load
 from sim_core.ccm.certify import evaluate
 from sim_core.ccm.checkpoint import load_checkpoint
 from sim_core.ccm.data import Samples, generator, sample_envelope, sample_training

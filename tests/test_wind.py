@@ -11,7 +11,7 @@ from pydantic import TypeAdapter, ValidationError
 
 from sim_core import wind
 from sim_core.disturbance import AnyDisturbance, DisturbanceSet, DrydenTurbulence, GustDisturbance, WindDisturbance
-from sim_core.params import DisturbanceParams, DragParams, NoiseParams, PhysicalParams, preset
+from sim_core.params import DisturbanceParams, DragParams, PhysicalParams, preset
 from sim_core.reference import ReferenceStream
 
 FS = 100.0
