@@ -16,7 +16,7 @@ from sim_core.ccm import cli, train as train_mod
 from sim_core.ccm.checkpoint import load_checkpoint, save_checkpoint
 from sim_core.ccm.model import build_model
 
-from conftest import AUTHORS as _AUTHORS, PICKLED as _PICKLED
+from support import AUTHORS as _AUTHORS, PICKLED as _PICKLED
 
 ROOT = Path(__file__).resolve().parents[1]
 AUTHORS = str(_AUTHORS)
@@ -78,15 +78,16 @@ def test_training_leaves_the_callers_thread_count(tmp_path):
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        train_mod.train(train_mod.TrainConfig(**{**TINY, "threads": 2, "certify_samples": 0}), tmp_path / "m.pt", progress=False)
+        train_mod.train(train_mod.TrainConfig(**{**TINY, "threads": 2, "certify_samples": 0, "compile": False}), tmp_path / "m.pt", progress=False)
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
 
 
 def test_resume_continues_to_the_same_result(tmp_path, monkeypatch):
-    # hard steps on: the pool of hard samples must be saved and restored as well
-    cfg = train_mod.TrainConfig(**{**TINY, "epochs": 2, "certify_samples": 0, "hard_steps": 2, "hard_batch": 16})
+    # hard steps on: the pool of hard samples must be saved and restored as well; the eager loss
+    # (what is saved and restored does not depend on the step kind, and its build would take most of the time)
+    cfg = train_mod.TrainConfig(**{**TINY, "epochs": 2, "certify_samples": 0, "hard_steps": 2, "hard_batch": 16, "compile": False})
     straight = tmp_path / "straight.pt"
     train_mod.train(cfg, straight, progress=False)
 

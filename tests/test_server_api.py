@@ -23,6 +23,9 @@ from server.checkpoints import FALLBACK_NAME
 from server.testing import models_copy, wait_until
 
 
+pytestmark = pytest.mark.xdist_group("server_api")  # its module-scoped service starts once, on one worker
+
+
 @pytest.fixture(scope="module")
 def svc(tmp_path_factory):
     models = models_copy(tmp_path_factory.mktemp("models"))
@@ -41,8 +44,11 @@ def api(svc):
 
 @pytest.fixture
 def fresh(api):
-    """A fresh figure-8 run at 1x with the UDE on, before and after the test."""
-    api.post("/reset", json={"trajectory": "figure8", "seed": 0}).raise_for_status()
+    """A fresh figure-8 run of the authors' networks at 1x with the UDE on and no twin, before
+    the test, whatever the test before it left behind (a swap, a pause, a failure half-way)."""
+    api.delete("/twin").raise_for_status()
+    api.post("/checkpoints/load", json={"name": FALLBACK_NAME}).raise_for_status()
+    api.post("/reset", json={"trajectory": "figure8", "seed": 0, "plant": {}}).raise_for_status()
     api.post("/speed", json={"speed": 1.0}).raise_for_status()
     api.post("/ude/toggle", json={"enabled": True}).raise_for_status()
     yield api
@@ -68,7 +74,8 @@ def detail(r: httpx.Response) -> str:
 # ----- reading -----
 
 
-def test_health_docs_and_state(api):
+def test_health_docs_and_state(fresh):
+    api = fresh
     assert api.get("/health").json()["status"] == "ok"
     assert api.get("/docs").status_code == 200
     paths = api.get("/openapi.json").json()["paths"]
@@ -229,10 +236,14 @@ def test_malformed_json(api):
 
 def test_unparsable_body_is_a_documented_400(api):
     paths = api.get("/openapi.json").json()["paths"]
-    for path in ("/reset", "/speed", "/ude/toggle", "/disturbance", "/checkpoints/load"):
-        r = api.post(path, content=b"\xff\xfe", headers={"content-type": "application/json"})
-        assert r.status_code in (400, 422), (path, r.text)
-        assert str(r.status_code) in paths[path]["post"]["responses"], path
+    # not UTF-8, nor the UTF-16/32 that JSON's decoder detects by the first bytes (b"\xff\xfe" is
+    # UTF-16's mark: decoded, then refused as JSON with a 422, as test_malformed_json's is)
+    unparsable = {path: (b"\xff", "application/json") for path in ("/reset", "/speed", "/ude/toggle", "/disturbance")}
+    unparsable["/checkpoints/load"] = (b"--x\r\nno headers, no end", "multipart/form-data; boundary=x")  # a broken form
+    for path, (body, kind) in unparsable.items():
+        r = api.post(path, content=body, headers={"content-type": kind})
+        assert r.status_code == 400, (path, r.text)
+        assert "400" in paths[path]["post"]["responses"], path
 
 
 def test_405_names_every_method_of_the_path(api):

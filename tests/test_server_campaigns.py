@@ -13,7 +13,7 @@ import httpx
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from test_scene import _gui, listen
+from support import gui, listen
 
 from sim_core.campaign import run_campaign, spec
 
@@ -24,6 +24,9 @@ from server.testing import is_our_child, models_copy, wait_until
 TINY = {"scenarios": 8, "duration": 0.5, "seed": 5, "arms": [{"name": "UDE on", "ude": True}, {"name": "UDE off", "ude": False}]}
 LONG = {**TINY, "duration": 30.0}  # flies for a while: something to cancel
 DONE_TIMEOUT_S = 300.0
+
+
+pytestmark = pytest.mark.xdist_group("server_campaigns")  # its module-scoped service starts once, on one worker
 
 
 @pytest.fixture(scope="module")
@@ -182,7 +185,7 @@ def test_delete_cancels_a_running_campaign(svc, api):
 @pytest.mark.slow
 def test_panel_starts_a_campaign_and_draws_its_bands(svc, api):
     msgs = listen(svc, 1.0)[0]
-    uuid = {label: _gui(msgs, kind, label)["uuid"] for kind, label in [
+    uuid = {label: gui(msgs, kind, label)["uuid"] for kind, label in [
         ("GuiNumberMessage", "Scenarios"), ("GuiNumberMessage", "Duration [s]"), ("GuiButtonMessage", "Start campaign")]}
     listen(svc, 0.3, send=[
         {"type": "GuiUpdateMessage", "uuid": uuid["Scenarios"], "updates": {"value": 8}},
@@ -207,9 +210,26 @@ def test_panel_starts_a_campaign_and_draws_its_bands(svc, api):
     assert {"UDE on p50", "UDE off p95", "UDE on bound", "UDE off max"} <= set(labels)
     data = chart["props"]["data"]
     assert len(data) == len(labels) and all(len(d) == len(data[0]) for d in data)
-    if job.summary["arms"]["UDE on"]["inside_bound_fraction"] == 1.0:  # then the median is below the bound
-        bound = np.asarray(data[labels.index("UDE on bound")])
-        assert np.all(bound >= np.asarray(data[labels.index("UDE on p50")]))
+    # the chart draws the campaign's files: its bands, and the paper's bound (written out here) for
+    # each arm's largest initial error with the bound's numbers from the summary
+    import pyarrow.parquet as pq
+
+    bands = pq.read_table(job.folder / "bands.parquet").to_pydict()
+    e0 = pq.read_table(job.table_path(), columns=["arm", "e0_norm"]).to_pydict()
+    for arm in ("UDE on", "UDE off"):
+        rows = [i for i, a in enumerate(bands["arm"]) if a == arm]
+        t = np.asarray(bands["t"])[rows]
+        np.testing.assert_allclose(np.asarray(data[0], dtype=float), t)
+        b = job.summary["bound"][arm]
+        e_max = max(e for a, e in zip(e0["arm"], e0["e0_norm"]) if a == arm)
+        decay = np.exp(-b["lam"] * t)
+        want = np.sqrt(b["w_ub"] / b["w_lb"]) * (e_max * decay + b["d_bar"] * (1 - decay) / b["lam"])
+        np.testing.assert_allclose(np.asarray(data[labels.index(f"{arm} bound")], dtype=float), want, rtol=1e-6)  # float32 on the wire
+        p50 = np.asarray(bands["p50"], dtype=float)[rows]
+        drawn = np.asarray(data[labels.index(f"{arm} p50")], dtype=float)
+        ok = np.isfinite(p50) & (p50 > 0)
+        assert ok.sum() > len(t) // 2
+        np.testing.assert_allclose(drawn[ok], p50[ok], rtol=1e-6)
     texts = [m["props"].get("_markdown", "") for _, m in msgs if m["type"] == "GuiMarkdownMessage"]
     texts += [m["updates"]["_markdown"] for _, m in msgs if m["type"] == "GuiUpdateMessage" and "_markdown" in m["updates"]]
     assert any(f"campaign `{job.id}`" in t and "inside the bound" in t for t in texts), texts
