@@ -825,19 +825,6 @@ class Runner:
         )
 
 
-def build_loop(
-    params: SimParams, model: CCMModel, *, trajectory: str, x0: torch.Tensor | None, seed: int, reference_mode: str, compile: bool
-) -> ClosedLoop:
-    """A loop for a new run, built outside the sim thread; a compiled one builds its step now
-    unless the process has it (a first step, then back to t = 0), not in a real-time period.
-    ValueError for a start outside the plant's domain."""
-    loop = ClosedLoop(params, model, trajectory=trajectory, x0=x0, seed=seed, reference_mode=reference_mode, compile=compile)
-    if compile and not loop.step_built:
-        loop.step()
-        loop.reset(x0=x0)
-    return loop
-
-
 def copy_rows(store: Traces, lock: threading.Lock, steps: int) -> dict[str, np.ndarray]:
     """Rows 0..steps-1 of a live ring (those it still holds; scenario 0: t (N,), each signal
     (N, *shape)), copied a few at a time under ``lock`` so that its writer never waits long."""
@@ -865,6 +852,6 @@ def _check_speed(speed: float) -> float:
 
 
 __all__ = [
-    "BuildStatus", "Building", "CheckpointInfo", "Conflict", "LoopNotRunning", "Published", "Run", "RunStatus", "Runner", "ScenarioStatus", "TwinInfo", "build_loop",
+    "BuildStatus", "Building", "CheckpointInfo", "Conflict", "LoopNotRunning", "Published", "Run", "RunStatus", "Runner", "ScenarioStatus", "TwinInfo",
     "copy_rows", "scenario0",
 ]

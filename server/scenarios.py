@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, TypeAdapt
 
 from sim_core import assets
 from sim_core.ccm.checkpoint import CheckpointError
-from sim_core.closed_loop import check_initial_state
+from sim_core.closed_loop import ClosedLoop, check_initial_state
 from sim_core.params import preset, with_plant
 from sim_core.reference import ReferenceStream
 from sim_core.recording import FORMAT, Recording
@@ -25,7 +25,7 @@ from sim_core.scenario import Scenario, ScenarioError, SwapCheckpoint, initial_s
 
 from server import checkpoints as ckpt
 from server.liverun import RunPlan
-from server.runner import Runner, build_loop
+from server.runner import Runner
 
 
 class PlanError(ValueError):
@@ -160,7 +160,8 @@ def _plan(sc: Scenario, runner: Runner, models_dir: Path, named, *, pinned: Reco
             out.plant = params.plant
     else:
         try:
-            out.loop = build_loop(
+            # its compiled step, if the process has none for it yet, is built by the runner (``Runner.fly``)
+            out.loop = ClosedLoop(
                 params, out.ctx.models[out.checkpoint], trajectory=sc.trajectory, x0=out.x0, seed=sc.seed,
                 reference_mode=sc.reference, compile=cur.compiled,
             )

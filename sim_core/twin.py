@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import copy
 
-import torch
 
 from sim_core import ude
 from sim_core.ccm.model import CCMModel

@@ -192,3 +192,42 @@ def gui(msgs, kind: str, label: str) -> dict:
     found = [m for _, m in msgs if m["type"] == kind and m.get("props", {}).get("label") == label]
     assert found, f"no {kind} {label!r}"
     return found[-1]
+
+
+def serve_options(models: Path) -> dict:
+    """The keyword options ``slungsim serve --api-port 0 --viser-port 0 --models-dir DIR`` hands to
+    ``server.app.serve``, read from the command line itself (its defaults are the shipped ones)."""
+    import server.app as app
+    from slungsim.cli import main
+
+    seen: dict = {}
+    real = app.serve
+    app.serve = lambda **kw: seen.update(kw) or 0
+    try:
+        assert main(["serve", "--api-port", "0", "--viser-port", "0", "--models-dir", str(models)]) == 0
+    finally:
+        app.serve = real
+    return seen
+
+
+@contextlib.contextmanager
+def shipped_service(models: Path):
+    """A started ``Service`` as ``slungsim serve`` starts it (compiled step, sim process, SCHED_FIFO
+    where granted, the monitor) over ``models`` (``models_copy(..., default=True)``), at serve's
+    default sim priority even inside ./dev's parallel phase, which asks for normal scheduling."""
+    import os
+
+    from server import priority
+    from server.app import Service
+
+    options = serve_options(models)
+    assert options["compile"] is True and options["sim_process"] is True and options["checkpoint"] is None
+    saved = os.environ.pop(priority.ENV, None)
+    try:
+        svc = Service(**options)
+    finally:
+        if saved is not None:
+            os.environ[priority.ENV] = saved
+    with svc:
+        yield svc
+

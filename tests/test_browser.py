@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from server.app import Service
+
 from server.testing import models_copy, wait_until
 
 from support import CHROMIUM
 from support import CHROMIUM_ARGS as ARGS
+from support import shipped_service
 
 
 pytestmark = [
@@ -28,7 +29,8 @@ pytestmark = [
 
 @pytest.fixture(scope="module")
 def svc(tmp_path_factory):
-    with Service(api_port=0, viser_port=0, models_dir=models_copy(tmp_path_factory.mktemp("models"))) as s:
+    """The service as ``slungsim serve`` ships it (compiled step, sim process, the shipped default)."""
+    with shipped_service(models_copy(tmp_path_factory.mktemp("models"), default=True)) as s:
         yield s
 
 

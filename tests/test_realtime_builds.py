@@ -15,8 +15,8 @@ import time
 import httpx
 import pytest
 
-from server.app import Service
 from server.testing import models_copy, wait_until
+from support import shipped_service
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime, pytest.mark.xdist_group("realtime_builds")]
 
@@ -27,9 +27,7 @@ HEAVY = {"physical": {"m_p": 1.69}}  # 30 % over the model's 1.3 kg, as scenario
 
 @pytest.fixture(scope="module")
 def svc(tmp_path_factory):
-    models = models_copy(tmp_path_factory.mktemp("models"), default=True)
-    # serve's defaults: compiled, sim process, the monitor, the sim thread's default priority
-    with Service(api_port=0, viser_port=0, models_dir=models, compile=True) as s:
+    with shipped_service(models_copy(tmp_path_factory.mktemp("models"), default=True)) as s:
         yield s
 
 

@@ -19,8 +19,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from server.app import Service
-from server.testing import ROOT, is_our_child, models_copy
+from server.testing import ROOT, is_our_child, models_copy, wait_until
+from support import shipped_service
 
 SCHEMATHESIS = Path(sys.executable).parent / "schemathesis"
 # Per operation and phase; the coverage phase's boundary cases come on top. The default (100)
@@ -28,19 +28,20 @@ SCHEMATHESIS = Path(sys.executable).parent / "schemathesis"
 MAX_EXAMPLES = 15
 
 
-pytestmark = pytest.mark.xdist_group("server_fuzz")  # its module-scoped service starts once, on one worker
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("server_fuzz")]  # its service starts once, on one worker
 
 
 @pytest.fixture(scope="module")
 def service(tmp_path_factory):
-    with Service(api_port=0, viser_port=0, models_dir=models_copy(tmp_path_factory.mktemp("models"))) as s:
+    """The service as ``slungsim serve`` ships it (compiled step, sim process, FIFO where granted,
+    the shipped default): a scenario with another preset builds a step there (202, 409 meanwhile)."""
+    with shipped_service(models_copy(tmp_path_factory.mktemp("models"), default=True)) as s:
         yield s
         left = [(j.pid, j.folder) for j in s.campaigns.jobs()]
     # the campaigns the fuzzer started: none outlives the service, neither its worker nor its folder
     assert not [pid for pid, folder in left if is_our_child(pid) or folder.exists()]
 
 
-@pytest.mark.slow
 def test_schemathesis_finds_nothing(service, tmp_path):
     cmd = [str(SCHEMATHESIS), "--config-file", str(ROOT / "schemathesis.toml"), "run", f"{service.api_url}/openapi.json", "--checks", "all"]
     r = subprocess.run(
@@ -51,11 +52,10 @@ def test_schemathesis_finds_nothing(service, tmp_path):
     assert r.returncode == 0 and m, out[-6000:]
     generated, passed = map(int, m.groups())
     assert generated == passed > 100, out[-3000:]
-    # Whatever the fuzzer did (pushed the run out of its domain, paused it...), the service serves.
+    # Whatever the fuzzer did (pushed the run out of its domain, paused it, started a build...),
+    # the service serves and recovers with a reset once a build it started is done.
     assert service.runner.running
-
-
-def test_still_serving_after_the_fuzz(service):
     with httpx.Client(base_url=service.api_url, timeout=10) as c:
         assert c.get("/health").status_code == 200
+        wait_until(lambda: (c.get("/state").json()["build"] or {}).get("state") != "building", timeout=600, what="the fuzz's build", every=0.5)
         assert c.post("/reset", json={}).json()["state"] == "running"

@@ -19,10 +19,10 @@ import pytest
 from sim_core.recording import Recording, load_recording, replay
 
 from server import priority
-from server.app import Service
 from server.checkpoints import DEFAULT_NAME, FALLBACK_NAME
 from server.simproc import RemoteRunner
 from server.testing import is_our_child, models_copy, wait_until
+from support import shipped_service
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("shipped_service")]
 
@@ -35,19 +35,6 @@ REPLAY_ATOL = 1e-6
 BUILD_TIMEOUT_S = 600.0
 
 
-def serve_options(models) -> dict:
-    """The keyword options ``slungsim serve --api-port 0 --viser-port 0 --models-dir DIR`` hands to
-    ``server.app.serve``, read from the command line itself (its defaults are the shipped ones)."""
-    import server.app as app
-    from slungsim.cli import main
-
-    seen: dict = {}
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(app, "serve", lambda **kw: seen.update(kw) or 0)
-        assert main(["serve", "--api-port", "0", "--viser-port", "0", "--models-dir", str(models)]) == 0
-    return seen
-
-
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
     return models_copy(tmp_path_factory.mktemp("models"), default=True)
@@ -55,13 +42,7 @@ def models(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def shipped(models):
-    options = serve_options(models)
-    assert options["compile"] is True and options["sim_process"] is True and options["checkpoint"] is None
-    with pytest.MonkeyPatch.context() as mp:
-        # ./dev's parallel phase asks its services for normal scheduling; this one keeps serve's default
-        mp.delenv(priority.ENV, raising=False)
-        svc = Service(**options)
-    with svc:
+    with shipped_service(models) as svc:
         yield svc
 
 

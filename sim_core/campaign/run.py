@@ -11,7 +11,6 @@ import time
 from pathlib import Path
 from typing import Callable, Literal
 
-import numpy as np
 
 from sim_core.campaign import bound as bound_mod
 from sim_core.campaign import engine, results

@@ -150,7 +150,6 @@ def _tension_form(x: torch.Tensor, p: PhysicalParams, *, with_input: bool) -> to
     """
     from sim_core.dynamics import solve3
 
-    B = x.shape[0]
     r = x[:, CABLE_PROJ].unflatten(-1, (3, 2))
     z = torch.sqrt(p.l * p.l - (r * r).sum(-1))
     lvec = torch.cat([r, z.unsqueeze(-1)], -1)  # (B, 3, 3)
