@@ -54,6 +54,8 @@ def state(api) -> dict:
         ({"variant": {"checkpoint": "no_such_model"}}, 404, "no checkpoint 'no_such_model.pt'"),
         ({"variant": {"checkpoint": "../ccm_default"}}, 422, "outside models/"),
         ({"variant": {"checkpoint": "garbage"}}, 422, "garbage.pt"),
+        ({"variant": {"controller": "pid"}}, 422, "controller"),
+        ({"variant": {"controller": "lqr", "checkpoint": FALLBACK_NAME}}, 422, "N-CCM"),
     ],
 )
 def test_bad_variants_are_refused_and_change_nothing(api, body, status, words):
@@ -187,3 +189,21 @@ def test_paper_effect_live_ude_off_twin_drifts(fast):
     fast.delete("/twin")
     fast.post("/speed", json={"speed": 1.0})
     fast.post("/resume")
+
+
+@pytest.mark.parametrize("kind", ["lqr", "geometric"])
+def test_a_baseline_twin_flies_beside_the_n_ccm(api, kind):
+    """A twin flying a baseline: /state names its controller, it holds the figure-8 as the main
+    run does (both within 0.2 m here), and its payload parts from the main run's."""
+    r = api.post("/twin", json={"variant": {"controller": kind}})
+    assert r.status_code == 200, r.text
+    tw = r.json()["twin"]
+    assert tw["controller"] == kind and tw["variant"] == {"controller": kind}
+    forked = tw["forked_at_t"]
+    wait_until(lambda: state(api)["t"] > forked + 3.0, timeout=30, what="3 s of lockstep")
+    s = state(api)
+    assert s["twin"]["controller"] == kind and s["twin"]["alive"]
+    main_err = np.linalg.norm(np.subtract(s["payload_pos"], s["payload_ref"]))
+    twin_err = np.linalg.norm(np.subtract(s["twin"]["payload_pos"], s["payload_ref"]))
+    assert main_err < 0.2 and twin_err < 0.2, (main_err, twin_err)
+    assert np.linalg.norm(np.subtract(s["twin"]["payload_pos"], s["payload_pos"])) > 1e-4
