@@ -30,6 +30,7 @@ from server import campaigns as campaign_routes
 from server import checkpoints as ckpt
 from server import export, scenarios
 from server.campaign_jobs import Campaigns
+from server.deps import read_capped
 from server.encode import TraceBodies
 from server.runner import Building, Conflict, LoopNotRunning, Published, Runner, RunStatus
 from server.schemas import (
@@ -559,20 +560,6 @@ def parse_name(body: bytes) -> str:
         return CheckpointLoadRequest.model_validate_json(body).name
     except ValidationError as e:
         raise RequestValidationError(e.errors(include_url=False, include_context=False, include_input=False)) from None
-
-
-async def read_capped(request: Request, limit: int) -> bytes:
-    """The request body, refusing (413) anything over limit bytes without reading it all."""
-    declared = request.headers.get("content-length")
-    if declared is not None and declared.isdigit() and int(declared) > limit:
-        raise HTTPException(413, f"request body of {declared} bytes is over the {limit}-byte limit")
-    chunks, size = [], 0
-    async for chunk in request.stream():
-        size += len(chunk)
-        if size > limit:
-            raise HTTPException(413, f"request body is over the {limit}-byte limit")
-        chunks.append(chunk)
-    return b"".join(chunks)
 
 
 async def read_upload(request: Request) -> tuple[bytes, str | None]:

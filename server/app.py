@@ -6,7 +6,6 @@ sim process (``server.simproc``; or in a thread here), and ``serve``.
 
 from __future__ import annotations
 
-import argparse
 import inspect
 import signal
 import socket
@@ -229,18 +228,3 @@ def serve(*, compile: bool = True, **options) -> int:
     print("slungsim: stopping", flush=True)
     svc.stop()
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m server.app [serve options]`` until ``slungsim serve`` is wired in."""
-    from server.cli import add_parsers
-
-    parser = argparse.ArgumentParser(prog="python -m server.app")
-    sub = parser.add_subparsers(dest="command")
-    add_parsers(sub)
-    args = parser.parse_args(["serve", *(argv if argv is not None else sys.argv[1:])])
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -18,6 +18,7 @@ from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, Field, ValidationError
 
 from server.campaign_jobs import Busy, CampaignLimits, CampaignRequest, Campaigns, Job, JobState, Refused, parse_request
+from server.deps import read_capped
 from server.schemas import Error
 
 PARQUET = "application/vnd.apache.parquet"
@@ -128,7 +129,6 @@ def router(campaigns: Campaigns) -> APIRouter:
     async def start(request: Request, response: Response) -> CampaignStatus:
         """Fly a campaign document (as `slungsim campaign` reads, within the service's bounds:
         see GET /campaigns) in a worker process at a low priority; one at a time."""
-        from server.api import read_capped  # server.api includes this router: imported on use
 
         if request.headers.get("content-type", "").split(";")[0].strip().lower() != "application/json":
             raise HTTPException(415, "send the campaign document as application/json")

@@ -41,13 +41,13 @@ def test_sigint_stops_everything_and_frees_both_ports():
 
 
 def _serve_here(monkeypatch, capsys, *args: str) -> tuple[int, str]:
-    """``python -m server.app ARGS`` run in this process, for what it refuses before it starts
+    """``slungsim serve ARGS`` run in this process, for what it refuses before it starts
     anything: (exit code, stderr). Its signal handlers stay out of the test process."""
-    import server.app as app
+    from slungsim.cli import main
 
     monkeypatch.setattr(signal, "signal", lambda *a: None)
     try:
-        code = app.main(list(args))
+        code = main(["serve", *args])
     except SystemExit as e:  # argparse's refusals
         code = e.code
     return code, capsys.readouterr().err
