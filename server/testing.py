@@ -53,9 +53,9 @@ def is_our_child(pid: int) -> bool:
 
 
 def spawn_serve(
-    *args: str, timeout: float = 60.0, command: tuple[str, ...] = (sys.executable, "-m", "server.app"), cwd: Path = ROOT
+    *args: str, timeout: float = 60.0, command: tuple[str, ...] = (sys.executable, "-m", "slungsim", "serve"), cwd: Path = ROOT
 ) -> tuple[subprocess.Popen, str, str, list[str]]:
-    """Start ``command`` (``python -m server.app``, or ``slungsim serve``) on free ports; returns
+    """Start ``command`` (``slungsim serve``, by default this interpreter's) on free ports; returns
     (process, scene URL, API URL, banner)."""
     proc = subprocess.Popen(
         [*command, "--api-port", "0", "--viser-port", "0", *args],
