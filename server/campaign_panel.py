@@ -162,8 +162,11 @@ def status_markdown(job: Job) -> str:
     lines = [head]
     for name, a in job.summary["arms"].items():
         fin = a.get("final_error_m") or {}
+        inside = a.get("inside_bound_fraction")
+        # the bound is the contraction certificate's: an arm of another controller has none
+        bound = "no bound applies (not contraction-certified)" if inside is None else f"{100 * inside:.1f} % inside the bound"
         lines.append(
-            f"**{name}**: {100 * a['inside_bound_fraction']:.1f} % inside the bound; final error p50 {_mm(fin.get('p50'))},"
+            f"**{name}**: {bound}; final error p50 {_mm(fin.get('p50'))},"
             f" p95 {_mm(fin.get('p95'))}, max {_mm(fin.get('max'))}; {a['left_domain']} left the domain"
         )
     return "  \n".join(lines)

@@ -28,6 +28,7 @@ from sim_core.params import DisturbanceParams, PhysicalParams, PlantParams, SimP
 from sim_core.traces import CERTIFICATE_SIGNALS, Traces
 from sim_core.twin import Lockstep, fork, prepare
 
+from server.checkpoints import CheckpointInfo
 from server.liverun import LiveRun, RunPlan, RunRecord, plant_overrides
 from server.monitor import LiveMonitor, MonitorStatus, Watched
 from server.priority import DUTY_CHECK_STEPS, FIFO_MAX_DUTY, FIFO_RETURN_DUTY, ask_realtime, check_priority, drop_realtime
@@ -48,17 +49,6 @@ class LoopNotRunning(RuntimeError):
 
 class Conflict(RuntimeError):
     """A command that the run's current state forbids (e.g. resuming a run that left its domain)."""
-
-
-class CheckpointInfo(BaseModel):
-    """The flown checkpoint, as the runner records it and the API reports it."""
-
-    model_config = ConfigDict(frozen=True)
-
-    name: str
-    sha256: str
-    format: str
-    source: Literal["models/", "upload"]
 
 
 class TwinInfo(BaseModel):
@@ -196,7 +186,8 @@ class Runner:
     speed: sim seconds per wall second. max_lag_s: past this much delay the loop stops
     trying to catch up and restarts its clock (counted in ``lag_resets``). monitor: evaluates
     the contraction certificate of the main run's steps (``server.monitor``). priority: the
-    sim thread's SCHED_FIFO priority (``server.priority``; 0: normal scheduling).
+    sim thread's SCHED_FIFO priority (``server.priority``; 0: normal scheduling). planner:
+    what ``fly`` plans a scenario with (``server.scenarios.plan``).
     """
 
     def __init__(
@@ -210,8 +201,10 @@ class Runner:
         warnings: tuple[str, ...] = (),
         monitor: LiveMonitor | None = None,
         priority: int = 0,
+        planner: Callable[[Any, "Runner", Any], RunPlan] | None = None,
     ) -> None:
         self._loop = loop
+        self._planner = planner
         self._priority = check_priority(priority)
         self._scheduling = "normal (not started)"
         self._fifo = self._fifo_granted = False
@@ -424,12 +417,13 @@ class Runner:
         self.call(do)
 
     def fly(self, doc, models_dir) -> Building | None:
-        """Plan the scenario, shipped name or recording ``doc`` (``server.scenarios``) against
-        the flown loop and start it; PlanError for one the service cannot fly. A plan whose loop
-        needs a compiled step built returns ``Building`` at once and starts when it is ready."""
-        from server import scenarios  # it plans against a Runner
-
-        plan = scenarios.plan(doc, self, models_dir)
+        """Plan the scenario, shipped name or recording ``doc`` with the runner's planner
+        (``server.scenarios.plan``) against the flown loop and start it; its PlanError for one the
+        service cannot fly. A plan whose loop needs a compiled step built returns ``Building`` at
+        once and starts when it is ready."""
+        if self._planner is None:
+            raise LookupError("this runner was made without a scenario planner")
+        plan = self._planner(doc, self, models_dir)
         if plan.loop is not None and not plan.loop.step_built:
             p = plan.loop.params
             what = f"scenario {plan.name!r} (preset {p.preset}, reference {plan.loop.reference_mode})"
@@ -852,6 +846,6 @@ def _check_speed(speed: float) -> float:
 
 
 __all__ = [
-    "BuildStatus", "Building", "CheckpointInfo", "Conflict", "LoopNotRunning", "Published", "Run", "RunStatus", "Runner", "ScenarioStatus", "TwinInfo",
+    "BuildStatus", "Building", "Conflict", "LoopNotRunning", "Published", "Run", "RunStatus", "Runner", "ScenarioStatus", "TwinInfo",
     "copy_rows", "scenario0",
 ]

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import functools
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, TypeAdapter
 
@@ -25,7 +25,9 @@ from sim_core.scenario import Scenario, ScenarioError, SwapCheckpoint, initial_s
 
 from server import checkpoints as ckpt
 from server.liverun import RunPlan
-from server.runner import Runner
+
+if TYPE_CHECKING:
+    from server.runner import Runner
 
 
 class PlanError(ValueError):

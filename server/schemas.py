@@ -26,7 +26,8 @@ from sim_core.scenario import STATE_MAX
 from sim_core.state import N_STATE
 
 from server.checkpoints import check_name
-from server.runner import SPEED_RANGE, CheckpointInfo, RunState, RunStatus, TwinInfo
+from server.checkpoints import CheckpointInfo
+from server.runner import SPEED_RANGE, RunState, RunStatus, TwinInfo
 
 FORCE_MAX_N = 50.0  # per component; enough to push the run out of its domain on purpose
 WIND_MAX_MS = 30.0

@@ -38,9 +38,11 @@ from sim_core.traces import Traces
 from sim_core.twin import prepare
 
 from server import checkpoints as ckpt
+from server import scenarios
 from server.monitor import EVALUATOR_NICE, LiveMonitor, Watched
 from server.priority import ask_realtime, freeze_startup_objects
-from server.runner import COPY_ROWS, CheckpointInfo, Runner
+from server.checkpoints import CheckpointInfo
+from server.runner import COPY_ROWS, Runner
 
 PUBLISH_WAIT_S = 0.1  # the sender's longest sleep without a publish (it notices a stop in this time)
 # At most one message per SEND_GAP_S, with every step's rows since the last: the pickling here
@@ -83,7 +85,7 @@ def build_runner(
     watch = LiveMonitor(model, params, nice=monitor_nice) if monitor else None
     return Runner(
         loop, checkpoint=info, speed=speed, trace_capacity=trace_capacity, warnings=tuple(warnings), monitor=watch,
-        priority=priority,
+        priority=priority, planner=scenarios.plan,
     )
 
 

@@ -29,7 +29,8 @@ from sim_core.ccm.model import CCMModel
 from sim_core.params import PhysicalParams
 from sim_core.traces import CERTIFICATE_SIGNALS, Traces
 
-from server.runner import COMMAND_TIMEOUT_S, CheckpointInfo, LoopNotRunning, Published, Run, copy_rows, scenario0
+from server.checkpoints import CheckpointInfo
+from server.runner import COMMAND_TIMEOUT_S, LoopNotRunning, Published, Run, copy_rows, scenario0
 from server.simhost import HostSetup
 
 T = TypeVar("T")

@@ -233,3 +233,16 @@ def test_panel_starts_a_campaign_and_draws_its_bands(svc, api):
     texts = [m["props"].get("_markdown", "") for _, m in msgs if m["type"] == "GuiMarkdownMessage"]
     texts += [m["updates"]["_markdown"] for _, m in msgs if m["type"] == "GuiUpdateMessage" and "_markdown" in m["updates"]]
     assert any(f"campaign `{job.id}`" in t and "inside the bound" in t for t in texts), texts
+
+
+def test_the_panel_says_no_bound_applies_to_an_arm_that_is_not_certified(tmp_path):
+    from server.campaign_jobs import Job
+    from server.campaign_panel import status_markdown
+
+    doc = {"scenarios": 2, "duration": 1.0, "arms": [{"name": "ccm"}, {"name": "lqr", "controller": "lqr"}]}
+    job = Job(id="c1", campaign=CampaignRequest.model_validate(doc), folder=tmp_path, steps_per_flight=100, state="done")
+    arm = {"final_error_m": {"p50": 0.002, "p95": 0.004, "max": 0.005}, "left_domain": 0}
+    job.summary = {"arms": {"ccm": {**arm, "inside_bound_fraction": 1.0}, "lqr": {**arm, "inside_bound_fraction": None}}}
+    text = status_markdown(job)
+    assert "**ccm**: 100.0 % inside the bound" in text
+    assert "**lqr**: no bound applies" in text
