@@ -170,12 +170,20 @@ class ClosedLoop:
 
     def _fly(self, controller: Controller) -> None:
         """A compiled loop keeps one compiled step per controller object it flies, built on its
-        first step: the step's guards do not tell two controllers apart (``_keep_guards``)."""
+        first step: the step's guards do not tell two controllers apart (``_keep_guards``). The
+        N-CCM flies any compiled N-CCM step of the same stepper, as a twin flies its main loop's
+        (``twin.prepare``); every other controller gets its own."""
         self.controller = controller
         if self.compiled:
             cores = self.__dict__.setdefault("_cores", {})
             if id(controller) not in cores:  # the object is kept with it, so its id stays its own
-                cores[id(controller)] = (controller, _compiled(self.stepper))
+                ccm = isinstance(controller, CCMController)
+                if ccm and getattr(self._core, "flies_ccm", False):
+                    core = self._core
+                else:
+                    core = _compiled(self.stepper)
+                    core.flies_ccm = ccm
+                cores[id(controller)] = (controller, core)
             self._core = cores[id(controller)][1]
 
     def set_ude(self, enabled: bool) -> None:

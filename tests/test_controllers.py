@@ -194,3 +194,21 @@ def test_a_compiled_loop_flies_each_controller_it_switches_to():
         if 10 <= i < 25:
             ref = lqr(re.x, re.x_ref, loops[0].reference.stage_feedforward(i)[0], None)
             torch.testing.assert_close(re.zeta_nn, ref, rtol=0, atol=1e-12)
+
+
+def test_a_twin_flies_its_main_compiled_step_and_a_baseline_gets_its_own():
+    """No step is flown here, so nothing compiles: which compiled step each loop would call."""
+    from sim_core import twin
+    from sim_core.closed_loop import ClosedLoop
+
+    p = preset("paper")
+    model = sim_core.ccm.load()
+    main = ClosedLoop(p, model, trajectory="figure8", compile=True)
+    t = twin.fork(main)
+    assert t._core is main._core  # the N-CCM twin forks without a build
+    t.set_controller(LQRController(p))
+    assert t._core is not main._core and not t._core.flies_ccm
+    t.set_model(model)
+    assert t._core is main._core
+    main.set_controller(LQRController(p))
+    assert main._core is not t._core
