@@ -503,7 +503,7 @@ def add_parsers(sub) -> None:
     pp.add_argument("--quiet", action="store_true")
     pp.set_defaults(func=cmd_paper)
 
-    bp = sub.add_parser("bench", help="closed-loop (and trainer) speed", description="Measure closed-loop speed with the authors' checkpoint: one scenario as the server steps it, and a batch of 1024.")
+    bp = sub.add_parser("bench", help="closed-loop (and trainer) speed", description="Measure closed-loop speed with the authors' checkpoint: one scenario as the server steps it, a batch of 1024, the campaign engine and the vectorized Gymnasium environment (sim_core.envs, 1024 environments).")
     bp.add_argument("--json", action="store_true", help="only the JSON line")
     bp.add_argument("--steps", type=_bounded(10, 100000, int), default=2000, help="single-scenario steps timed")
     bp.add_argument("--batch", type=_bounded(1, 65536, int), default=1024)
