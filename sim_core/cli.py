@@ -257,7 +257,7 @@ def cmd_simulate(args) -> int:
             args.trajectory, duration=63.0 if args.duration is None else args.duration, params=params, controller=controller,
             batch=args.batch, x0=x0, seed=args.seed, reference=args.reference, progress=not args.quiet,
         )
-        meta, title = {**params.model_dump(), "controller": args.controller}, f"{args.trajectory}, preset {args.preset}, {args.controller}"
+        meta, title = {**params.model_dump(), "flown_controller": args.controller}, f"{args.trajectory}, preset {args.preset}, {args.controller}"
     rate = traces.count / (time.perf_counter() - t0)
     tr = traces.to_npz_dict()
     cert = {}

@@ -164,7 +164,7 @@ def test_simulate_cli_flies_a_baseline_and_refuses_bad_choices(tmp_path, capsys)
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["diverged"] == 0
     z = np.load(out)
-    assert json.loads(str(z["meta"]))["controller"] == "lqr" and "ccm_max_eig" not in z.files  # no certificate applies
+    assert json.loads(str(z["meta"]))["flown_controller"] == "lqr" and "ccm_max_eig" not in z.files  # no certificate applies
     for argv, msg in [
         (["--controller", "pid"], "unknown controller"),
         (["--controller", "lqr", "--checkpoint", "acc2026_authors"], "has no checkpoint"),
