@@ -239,7 +239,7 @@ def cmd_simulate(args) -> int:
             args.trajectory, duration=63.0 if args.duration is None else args.duration, params=params, controller=controller,
             batch=args.batch, x0=x0, seed=args.seed, reference=args.reference, compile=args.compile, progress=not args.quiet,
         )
-        meta, title = {**params.model_dump(), "controller": args.controller}, f"{args.trajectory}, preset {args.preset}, {args.controller}"
+        meta, title = {**params.model_dump(), "flown_controller": args.controller}, f"{args.trajectory}, preset {args.preset}, {args.controller}"
     rate = traces.count / (time.perf_counter() - t0)
     tr = traces.to_npz_dict()
     cert = {}
@@ -533,7 +533,10 @@ def add_parsers(sub) -> None:
     bp = sub.add_parser(
         "bench",
         help="closed-loop (and trainer) speed",
-        description="Measure closed-loop speed with the authors' checkpoint: one scenario as the server steps it, and a batch of 1024.",
+        description=(
+            "Measure closed-loop speed with the authors' checkpoint: one scenario as the server steps it, a batch of"
+            " 1024, the campaign engine and the vectorized Gymnasium environment (sim_core.envs, 1024 environments)."
+        ),
     )
     bp.add_argument("--steps", type=_bounded(10, 100000, int), default=2000, metavar="N", help="single-scenario steps timed")
     bp.add_argument("--batch", type=_bounded(1, 65536, int), default=1024, metavar="B", help="scenarios of the batched figure")

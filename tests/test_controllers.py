@@ -164,7 +164,7 @@ def test_simulate_cli_flies_a_baseline_and_refuses_bad_choices(tmp_path, capsys)
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["diverged"] == 0
     z = np.load(out)
-    assert json.loads(str(z["meta"]))["controller"] == "lqr" and "ccm_max_eig" not in z.files  # no certificate applies
+    assert json.loads(str(z["meta"]))["flown_controller"] == "lqr" and "ccm_max_eig" not in z.files  # no certificate applies
     for argv, msg in [
         (["--controller", "pid"], "unknown controller"),
         (["--controller", "lqr", "--checkpoint", "acc2026_authors"], "has no checkpoint"),
@@ -219,3 +219,22 @@ def test_user_controller_flies_as_a_twin_forked_from_the_n_ccm():
         # the closed form here, from the loop's reference stream there: 5e-10 N apart)
         torch.testing.assert_close(rt.zeta_nn, pd(rt.x, rt.x_ref, k, None), rtol=0, atol=1e-8)
         assert not torch.allclose(rm.zeta_nn, pd(rm.x, rm.x_ref, k, None), atol=1e-3)
+
+
+def test_a_twin_flies_its_main_compiled_step_and_a_baseline_gets_its_own():
+    """No step is flown here, so nothing compiles: which compiled step each loop would call."""
+    from sim_core import twin
+    from sim_core.closed_loop import ClosedLoop
+
+    p = preset("paper")
+    model = sim_core.ccm.load()
+    main = ClosedLoop(p, model, trajectory="figure8", compile=True)
+    t = twin.fork(main)
+    assert t._core is main._core  # the N-CCM twin forks without a build
+    t.set_controller(LQRController(p))
+    assert t._core is not main._core
+    t.set_model(model)
+    assert t._core is main._core
+    main.set_controller(LQRController(p))
+    assert main._core is not t._core
+    assert twin.fork(main)._core is main._core  # an LQR twin of an LQR run: one step for the kind
