@@ -51,6 +51,7 @@ nav:
   - A/B twin: twin.md
   - Scenarios and recordings: scenarios.md
   - Monte-Carlo campaigns: campaigns.md
+  - Baseline controllers and Gymnasium: controllers.md
   - Training and certification: training.md
   - Sweeps: sweeps.md
   - Reproduce the paper: reproduction.md
