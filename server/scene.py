@@ -25,7 +25,7 @@ from server.camera import CameraControl
 from server.campaign_jobs import Campaigns
 from server.campaign_panel import CampaignPanel
 from server.monitor_panel import MonitorPanel, status_line
-from server.runner import Conflict, LoopNotRunning, Published, Runner
+from server.runner import Building, Conflict, LoopNotRunning, Published, Runner
 
 ASSETS = web_assets_dir()
 FORCE_SCALE = 0.5  # m of arrow per N: the preset's 0.3-0.6 N read at a glance
@@ -312,9 +312,14 @@ class Scene:
                 if event.client is None:
                     return
                 try:
-                    action()
+                    done = action()
                 except (Conflict, LoopNotRunning, ValueError, LookupError) as e:
                     event.client.add_notification("Refused", str(e), color="red", auto_close_seconds=6.0)
+                    return
+                if isinstance(done, Building):  # accepted; the run pauses until its step is built
+                    event.client.add_notification(
+                        "Building", f"{done.building}: the run pauses until its compiled step is ready", auto_close_seconds=8.0
+                    )
 
             (handle.on_click if click else handle.on_update)(cb)
 
@@ -331,7 +336,7 @@ class Scene:
         on(self.clear_btn, r.clear_disturbances, click=True)
         on(self.fork_ude_btn, lambda: r.fork_twin(ude_enabled=False), click=True)
         on(self.fork_ckpt_btn, self._fork_checkpoint, click=True)
-        on(self.fork_ctrl_btn, lambda: r.fork_twin(controller=self.twin_controller.value), click=True)
+        on(self.fork_ctrl_btn, lambda: r.fork_twin(controller=self.twin_controller.value), click=True)  # may build: Building
         on(self.end_twin_btn, r.end_twin, click=True)
         self._wire_scenario(on)
 
@@ -386,9 +391,9 @@ class Scene:
         on(self.fly_btn, self._fly_scenario, click=True)
         on(self.turbulence, self._set_turbulence)
 
-    def _fly_scenario(self) -> None:
+    def _fly_scenario(self) -> Building | None:
         # a PlanError is a ValueError: the client sees its reason
-        self.runner.fly(scenarios.ShippedName(name=self.scenario_pick.value), self.models_dir)
+        return self.runner.fly(scenarios.ShippedName(name=self.scenario_pick.value), self.models_dir)
 
     def _set_turbulence(self) -> None:
         """Replace the panel's turbulence by one of the slider's intensity (none at 0)."""
