@@ -336,7 +336,7 @@ class Scene:
         on(self.clear_btn, r.clear_disturbances, click=True)
         on(self.fork_ude_btn, lambda: r.fork_twin(ude_enabled=False), click=True)
         on(self.fork_ckpt_btn, self._fork_checkpoint, click=True)
-        on(self.fork_ctrl_btn, lambda: r.fork_twin(controller=self.twin_controller.value), click=True)  # may build: Building
+        on(self.fork_ctrl_btn, lambda: r.fork_twin(controller=self.twin_controller.value), click=True)
         on(self.end_twin_btn, r.end_twin, click=True)
         self._wire_scenario(on)
 
