@@ -47,7 +47,9 @@ class BadCheckpointName(ValueError):
 
 def check_name(name: str) -> str:
     """The file name for ``name`` ('.pt' added when missing); raises BadCheckpointName."""
-    if "/" in name or "\\" in name or ".." in name:
+    # a separator is what leaves the folder: '..' inside a name ('a..b.pt') is a plain file name,
+    # and resolve() still refuses whatever a link in the folder points elsewhere
+    if "/" in name or "\\" in name or name in (".", ".."):
         raise BadCheckpointName(f"{name!r} points outside models/: give a plain file name such as {FALLBACK_NAME!r}")
     if not _NAME.fullmatch(name):
         raise BadCheckpointName(

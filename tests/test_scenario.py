@@ -92,7 +92,34 @@ def _heavy_payload(t, e, d):
     assert _window(t, e, 45, 63).max() < 0.01
 
 
+def _controller_switch(t, e, d):
+    """Each phase flies the law it names: the recorded command at the recorded states is that
+    controller's (LQR, then geometric, then the N-CCM), and the payload stays on the path."""
+    from sim_core.controllers import CCMController, flown
+    from sim_core.controllers.geometric import GeometricController
+    from sim_core.controllers.lqr import LQRController
+    from sim_core.params import preset
+    from sim_core.reference import feedforward
+
+    p = preset("paper")
+    laws = [
+        (0, 15, LQRController(p)),
+        (15, 30, GeometricController(p)),
+        (30, 45, CCMController(flown(load_checkpoint(REPO / "models" / "ccm_default.pt")[0], p))),
+    ]
+    for a, b, law in laws:
+        i = np.nonzero((t >= a + 0.5) & (t < b))[0][::50]
+        x, x_ref = torch.as_tensor(d["x"][i]), torch.as_tensor(d["x_ref"][i])
+        k = feedforward("figure8", torch.as_tensor(t[i]), p.physical)
+        with torch.no_grad():
+            want = law(x, x_ref, k, None).double().numpy()
+        # k* from the closed form here, from the loop's reference stream there (1e-9 N apart)
+        np.testing.assert_allclose(d["zeta_nn"][i], want, rtol=0, atol=1e-6, err_msg=f"{a}-{b} s")
+        assert _window(t, e, a + 5, b).max() < 0.2
+
+
 WHAT_EACH_IS_FOR = {
+    "controller_switch": _controller_switch,
     "figure8_paper": _figure8_paper,
     "gust_payload_ude_off_then_on": _gust,
     "wind_ramp": _wind_ramp,
