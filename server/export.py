@@ -31,6 +31,10 @@ from server.runner import Runner
 from server.scene import ASSETS, DRONE_COLORS, load_obj
 
 FPS = 25  # frames a second of the page: smooth to the eye at a quarter of the 100 Hz traces
+# A page records every frame through viser's scene API, ~1 ms of Python each: past this many the
+# frame rate drops, so a page builds in a few seconds whatever its length (a 460 s page at 25 fps
+# took 11 s on a 2-core EPYC: GET /recording.html answers within a client's 10 s)
+MAX_FRAMES = 2000  # 80 s at 25 fps
 LAST_S_RANGE = (1.0, 600.0)  # what GET /recording.html may ask for: up to the ring's 10 minutes
 TRAIL_S = 10.0  # payload trail behind the payload
 TRAIL_POINT_S = 0.1
@@ -56,13 +60,15 @@ class Flight:
 
 def sample_flight(traces: dict[str, np.ndarray], physical: PhysicalParams) -> Flight:
     """The frames of ``traces`` (t (N,), x (N, 18), x_ref (N, 18), optional attitude (N, 21);
-    scenario 0 of a batch (B, N, ...)) every 1/FPS s of sim time. physical: the flown plant's
-    bodies (its cable length places the drones)."""
+    scenario 0 of a batch (B, N, ...)) every 1/FPS s of sim time, or at most ``MAX_FRAMES``
+    evenly spaced over a longer flight. physical: the flown plant's bodies (its cable length
+    places the drones)."""
     t = np.asarray(traces["t"], dtype=np.float64)
     x, x_ref = _scenario0(traces["x"], 2), _scenario0(traces["x_ref"], 2)
     if len(t) == 0 or x.shape != (len(t), 18) or x_ref.shape != x.shape:
         raise ValueError(f"traces need t (N,) with N >= 1 and x, x_ref (N, 18); got t {t.shape}, x {x.shape}")
-    frames = np.arange(t[0], t[-1] + 0.5 / FPS, 1.0 / FPS)
+    step = max(1.0 / FPS, float(t[-1] - t[0]) / (MAX_FRAMES - 1))
+    frames = np.arange(t[0], t[-1] + 0.5 * step, step)
     idx = np.minimum(np.searchsorted(t, frames - 1e-9), len(t) - 1)
     xs = x[idx]
     drones = drone_positions(torch.as_tensor(xs), physical).numpy()
@@ -140,7 +146,7 @@ def _build(server: viser.ViserServer, f: Flight) -> dict:
 
 
 def _play(serializer, f: Flight, nodes: dict) -> None:
-    """One recorded frame per sample, 1/FPS s apart on the page's timeline."""
+    """One recorded frame per sample, as far apart on the page's timeline as in sim time."""
     n = len(f.t)
     dt = float(f.t[-1] - f.t[0]) / (n - 1) if n > 1 else 1.0
     trail_every, label_every = max(1, round(TRAIL_UPDATE_S / dt)), max(1, round(LABEL_UPDATE_S / dt))

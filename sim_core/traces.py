@@ -55,9 +55,12 @@ class Traces:
 
     def __init__(self, capacity: int, batch: int, *, late: dict[str, tuple[int, ...]] | None = None) -> None:
         self.capacity, self.batch = capacity, batch
-        self.t = np.full(capacity, np.nan)
+        # empty, not NaN-filled: no row past ``count`` is ever read, so the pages are touched as the
+        # rows come (a live service's 600 s ring is ~70 MB; filling it at once held the GIL for
+        # tens of ms at every reset and twin fork, and kept every new ring's pages resident)
+        self.t = np.empty(capacity)
         self.late = dict(late or {})
-        self.data = {k: np.full((capacity, batch, *s), np.nan) for k, s in {**SIGNALS, **self.late}.items()}
+        self.data = {k: np.empty((capacity, batch, *s)) for k, s in {**SIGNALS, **self.late}.items()}
         self.count = 0  # total appended
         self._held: set[int] = set()  # rows whose late signals are still to come
         self.alive: torch.Tensor | None = None
@@ -91,6 +94,11 @@ class Traces:
         as ``rows`` gives them) at indices first..first+N-1. Rows already written may be written
         again (a late fill); ``held`` is set apart."""
         n = len(rows["t"])
+        if first > self.count:  # rows never sent read as NaN, as an appended ring's unfilled late signals do
+            gap = (np.arange(self.count, first) % self.capacity).astype(np.int64)
+            self.t[gap] = np.nan
+            for v in self.data.values():
+                v[gap] = np.nan
         idx = (np.arange(first, first + n) % self.capacity).astype(np.int64)
         self.t[idx] = rows["t"]
         for k, v in rows.items():
