@@ -56,6 +56,7 @@ def test_held_feedforward_changes_nothing_on_hover():
     assert torch.equal(staged, held)
 
 
+@pytest.mark.slow  # two 30 s rollouts per trajectory, ~20 s
 @pytest.mark.parametrize("name", ["circle", "figure8"])
 def test_held_feedforward_lags_the_staged_reference_by_half_a_step(name):
     # Holding k*(t_i) over [t_i, t_i + dt] is, to first order, the staged forcing delayed by

@@ -123,6 +123,7 @@ def test_the_shipped_example_is_valid():
 # ----- what a trial needs from the trainer and the checkpoint format -----
 
 
+@pytest.mark.slow  # a small training run, ~60 s on two loaded cores
 def test_train_reports_every_epoch_and_validates_at_the_certified_rate(tmp_path):
     from sim_core.ccm.train import TrainConfig, train
 
