@@ -23,8 +23,8 @@ pytestmark = [pytest.mark.slow, pytest.mark.realtime, pytest.mark.xdist_group("r
 ANSWER_S = 1.0  # every command answers within this, build or not
 MISSED_MAX = 0.005  # of the steps flown over the commands
 HEAVY = {"physical": {"m_p": 1.69}}  # 30 % over the model's 1.3 kg, as scenarios/heavy_payload.yaml
-# Flight between two commands. A structural command costs the loop about one missed deadline in
-# two (11 of 1,603 steps over 15 commands a second apart on a quiet 2-core EPYC): the missed
+# Flight between two commands. A structural command costs the loop about 0.7 missed deadlines
+# (11 of 1,603 steps over 15 commands a second apart on a quiet 2-core EPYC): the missed
 # fraction is set by how often they come. Here one every 2.5 s, the churn load generator's rate.
 GAP_S = 2.5
 
