@@ -365,7 +365,7 @@ async def _bench(
             "rss_end_mb": round(rss[-1][1], 1),
             "ring_full_after_s": full_at,
             # every 30 s: growth past the first minute is what a long run would keep
-            "rss_every_30s_mb": [round(m, 1) for t, m in rss if int(t) % 30 == 0 and t - int(t) < 1.0],
+            "rss_every_30s_mb": [round(m, 1) for t, m in rss if int(t) % 30 == 0],
         }
     return {
         "mix": mix,

@@ -24,7 +24,7 @@ from sim_core.ccm.model import CCMModel
 from sim_core.closed_loop import ClosedLoop
 from sim_core.controllers import CCMController, Controller, make_controller
 from sim_core.disturbance import Disturbance, DisturbanceSet
-from sim_core.params import DisturbanceParams, PhysicalParams, PlantParams, SimParams
+from sim_core.params import DisturbanceParams, PhysicalParams, PlantParams
 from sim_core.traces import CERTIFICATE_SIGNALS, Traces
 from sim_core.twin import Lockstep, fork, prepare
 

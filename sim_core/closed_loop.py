@@ -97,7 +97,6 @@ class ClosedLoop:
         self.trajectory = trajectory
         self.reference_mode = reference_mode
         self.seed = seed
-        self.batch = batch
         self.ude_enabled = params.ude.enabled
         self.plant = params.plant_physical()  # the flown bodies' PhysicalParams (``SimParams.plant``)
         self.body: Body = body(self.plant)  # the same numbers, as the step takes them
