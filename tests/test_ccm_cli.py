@@ -29,6 +29,8 @@ TINY = {
     "warmup_steps": 1,
     "certify_samples": 64,
     "certify_horizon_s": 0.5,
+    # the shipped default is 2: two workers' runs would each spin two threads on two cores
+    "threads": 1,
 }
 
 
@@ -150,7 +152,8 @@ def test_nan_loss_stops_with_the_epoch_and_writes_no_model(tmp_path, capsys, mon
         return loss * float("nan"), parts, active
 
     monkeypatch.setattr(train_mod, "batch_loss", nan_loss)
-    cfg = _write(tmp_path / "tiny.json", TINY)
+    # eager: the check reads the loss's value, however it was computed (the compiled loss is the slow tier's)
+    cfg = _write(tmp_path / "tiny.json", {**TINY, "compile": False})
     out = tmp_path / "m.pt"
     assert cli.main(["train", "--config", str(cfg), "--out", str(out), "--quiet"]) != 0
     err = _one_line_error(capsys)

@@ -106,6 +106,9 @@ def test_second_fork_replaces_first_and_reset_pause_speed_act_on_both(api):
     r = api.post("/twin", json={"variant": {"attitude": False, "checkpoint": FALLBACK_NAME}})
     assert r.status_code == 200, r.text
     assert r.json()["twin"]["variant"] == {"attitude": False, "checkpoint": FALLBACK_NAME}
+    forked_at = r.json()["twin"]["forked_at_t"]
+    # the twin must have a recorded step before the pause, or its traces are empty
+    wait_until(lambda: state(api)["t"] >= forked_at + 0.05, timeout=30, what="the twin flying")
     api.post("/pause").raise_for_status()
     a = state(api)
     time.sleep(0.3)  # 30 steps at speed 1 had it flown on
