@@ -1,4 +1,4 @@
-"""The REST control plane: FastAPI over a ``Runner``. Reads use the latest published snapshot;
+"""The REST control plane: FastAPI over a ``Sim`` (server.contract). Reads use the latest published snapshot;
 changes go through the runner's command queue. Bad input is a 4xx with the reason."""
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from server import export, scenarios
 from server.campaign_jobs import Campaigns
 from server.deps import read_capped
 from server.encode import TraceBodies
-from server.runner import Building, Conflict, LoopNotRunning, Published, Runner, RunStatus
+from server.contract import Building, Conflict, LoopNotRunning, Published, RunStatus, Sim
 from server.schemas import (
     ActiveDisturbance,
     Attitudes,
@@ -52,6 +52,7 @@ from server.schemas import (
     ScenarioList,
     SpeedRequest,
     StateResponse,
+    StepRequest,
     TwinEnded,
     TwinRequest,
     TwinResponse,
@@ -131,7 +132,7 @@ _TRACES_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
-def create_app(runner: Runner, *, models_dir: Path, campaigns: Campaigns | None = None) -> FastAPI:
+def create_app(runner: Sim, *, models_dir: Path, campaigns: Campaigns | None = None) -> FastAPI:
     """The API of one running service; ``campaigns`` serves /campaigns (the owner closes it; one
     of its own, for an app that starts none, when omitted)."""
     campaigns = campaigns or Campaigns(models_dir)
@@ -196,6 +197,13 @@ def create_app(runner: Runner, *, models_dir: Path, campaigns: Campaigns | None 
         plant = "keep" if req.plant is None else req.plant.params()
         loc = ("body", "x0") if req.x0 is not None or req.plant is None else ("body", "plant")
         command(runner.reset, trajectory=req.trajectory, seed=req.seed, x0=req.x0, plant=plant, loc=loc)
+        return runner.latest.status
+
+    @app.post("/step", response_model=RunStatus, responses={409: {"model": Error, "description": "the run is not paused, cannot fly on, or a build is running"}})
+    def step(req: StepRequest | None = None) -> RunStatus:
+        """Fly a paused run a few steps (the twin beside it, a scenario's events at their steps)
+        and stay paused: to look at a transient one step at a time. 409 while the run flies."""
+        command(runner.step, (req or StepRequest()).steps)
         return runner.latest.status
 
     @app.post("/speed", response_model=RunStatus)
@@ -286,6 +294,14 @@ def create_app(runner: Runner, *, models_dir: Path, campaigns: Campaigns | None 
         if isinstance(twin, Building):
             return JSONResponse(twin.model_dump(), status_code=202)
         return TwinResponse(twin=twin)
+
+    @app.get("/twin", response_model=TwinState, responses={404: {"model": Error, "description": "no twin is flying"}})
+    async def get_twin() -> TwinState:
+        """The twin flying beside the main run: its variant, where it forked and where it is."""
+        twin = twin_state(runner.latest)
+        if twin is None:
+            raise HTTPException(404, "no twin is flying: POST /twin forks one")
+        return twin
 
     @app.delete("/twin", response_model=TwinEnded)
     def end_twin() -> TwinEnded:

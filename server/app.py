@@ -26,7 +26,8 @@ from server import priority
 from server.api import create_app
 from server.campaign_jobs import Campaigns
 from server.monitor import EVALUATOR_NICE
-from server.runner import TRACE_CAPACITY, Runner
+from server.contract import TRACE_CAPACITY, Sim
+from server.runner import Runner
 from server.simhost import HostSetup, build_runner
 from server.simproc import RemoteRunner
 from server.scene import Scene
@@ -104,7 +105,7 @@ class Service:
         )
         if sim_process:
             ckpt.load_named(models_dir, checkpoint)  # a bad name or file is refused here, before a process starts
-            self.runner: Runner | RemoteRunner = RemoteRunner(setup)
+            self.runner: Sim = RemoteRunner(setup)
         else:
             self.runner = build_runner(**{**setup.model_dump(), "models_dir": models_dir})
         self.campaigns = Campaigns(models_dir)

@@ -9,9 +9,6 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
-from typing import Literal
-
-from pydantic import BaseModel, ConfigDict
 
 from sim_core.assets import AUTHORS_CHECKPOINT as FALLBACK_NAME
 from sim_core.assets import CHECKPOINT_SUFFIX as SUFFIX
@@ -20,16 +17,7 @@ from sim_core.assets import shipped_models_dir
 from sim_core.ccm.checkpoint import MAX_CHECKPOINT_BYTES, CheckpointError, load_checkpoint
 from sim_core.ccm.model import CCMModel
 
-
-class CheckpointInfo(BaseModel):
-    """The flown checkpoint, as the runner records it and the API reports it."""
-
-    model_config = ConfigDict(frozen=True)
-
-    name: str
-    sha256: str
-    format: str
-    source: Literal["models/", "upload"]
+from server.contract import CheckpointInfo
 
 
 MODELS_DIR = shipped_models_dir()  # the shipped checkpoints (a Service takes assets.models_dir())

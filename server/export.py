@@ -27,7 +27,7 @@ from sim_core.dynamics import drone_positions
 from sim_core.params import PhysicalParams
 
 from server.camera import framing
-from server.runner import Runner
+from server.contract import Sim
 from server.scene import ASSETS, DRONE_COLORS, load_obj
 
 FPS = 25  # frames a second of the page: smooth to the eye at a quarter of the 100 Hz traces
@@ -171,7 +171,7 @@ def _play(serializer, f: Flight, nodes: dict) -> None:
                 nodes["trail"].points = np.stack([pts[:-1], pts[1:]], 1)
 
 
-def router(runner: Runner) -> APIRouter:
+def router(runner: Sim) -> APIRouter:
     """``GET /recording.html``: the page of the live run's last seconds."""
     api = APIRouter()
     busy = threading.Lock()  # one page at a time: each one costs the sim thread GIL time

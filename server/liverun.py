@@ -35,7 +35,7 @@ from sim_core.scenario import (
 )
 
 if TYPE_CHECKING:
-    from server.checkpoints import CheckpointInfo
+    from server.contract import CheckpointInfo
 
 _code_version = functools.cache(code_version)  # a git call; the code does not change under a running service
 

@@ -31,38 +31,17 @@ from multiprocessing.connection import Connection
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
 
 from sim_core.ccm.checkpoint import checkpoint_bytes, load_checkpoint
 from sim_core.ccm.model import CCMModel
 from sim_core.ccm.monitor import certificate
 from sim_core.params import PhysicalParams, SimParams
 from sim_core.traces import Traces
+from server.contract import RATE_WINDOW_S, MonitorStatus
 from server.priority import freeze_startup_objects
 
 RATE_HZ = 10.0
-RATE_WINDOW_S = 2.0
 EVALUATOR_NICE = 19  # the lowest priority: on a busy machine the steps come first, and skips are counted
-
-
-class MonitorStatus(BaseModel):
-    """The certificate as /state reports it; None where nothing was evaluated yet."""
-
-    model_config = ConfigDict(frozen=True)
-
-    t: float | None = Field(description="sim time of the latest evaluated step [s]")
-    ccm_max_eig: float | None = Field(
-        description="largest eigenvalue of the contraction matrix at lambda = 0.5 there; the condition holds where < 0"
-    )
-    ccm_energy: float | None = Field(description="metric energy e^T W(x)^-1 e of the error e = x - x* there")
-    violations: int = Field(
-        description="evaluations of this run where the condition failed (max eigenvalue not < 0, as slungsim certify counts)"
-    )
-    evaluations: int = Field(description="evaluated steps of this run")
-    skipped: int = Field(description="steps due for evaluation that found the previous one still running")
-    rate_hz: float = Field(description=f"evaluations per wall second over the last {RATE_WINDOW_S:g} s")
-    every_steps: int = Field(description="one step in this many is evaluated (at the current speed)")
-    error: str | None = Field(description="why the last evaluation failed, if it did")
 
 
 @dataclass(frozen=True)
@@ -280,7 +259,7 @@ class LiveMonitor:
         return self._conn.recv()
 
 
-__all__ = ["LiveMonitor", "MonitorStatus", "RATE_HZ", "Watched"]
+__all__ = ["LiveMonitor", "RATE_HZ", "Watched"]
 
 if __name__ == "__main__":  # the evaluator process: python -m server.monitor FD SETUP_JSON
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C reaches the whole group: the service stops us

@@ -11,7 +11,7 @@ import numpy as np
 import viser
 from viser import uplot
 
-from server.runner import Published, Runner, RunStatus
+from server.contract import Published, RunStatus, Sim
 
 CHART_WINDOW_S = 30.0
 HOLDS = (60, 170, 90)  # green: max eigenvalue < 0, the contraction condition holds
@@ -23,7 +23,7 @@ _SIGNALS = ["ccm_max_eig", "ccm_energy"]
 class MonitorPanel:
     """The "Certificate" folder of the panel and the trail's colours."""
 
-    def __init__(self, gui: viser.GuiApi, runner: Runner) -> None:
+    def __init__(self, gui: viser.GuiApi, runner: Sim) -> None:
         self.runner = runner
         self.chart = None
         self._colors: list[tuple[int, int, int]] = []

@@ -18,138 +18,39 @@ from typing import Any, Callable, Literal, TypeVar
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
 
 from sim_core.ccm.model import CCMModel
 from sim_core.closed_loop import ClosedLoop
 from sim_core.controllers import CCMController, Controller, make_controller
 from sim_core.disturbance import Disturbance, DisturbanceSet
-from sim_core.params import DisturbanceParams, PhysicalParams, PlantParams
+from sim_core.params import PhysicalParams, PlantParams
 from sim_core.traces import CERTIFICATE_SIGNALS, Traces
 from sim_core.twin import Lockstep, fork, prepare
 
-from server.checkpoints import CheckpointInfo
+from server.contract import (
+    COMMAND_TIMEOUT_S,
+    RTF_WINDOW_S,
+    SPEED_RANGE,
+    STEP_RANGE,
+    TRACE_CAPACITY,
+    Building,
+    BuildStatus,
+    CheckpointInfo,
+    Conflict,
+    LoopNotRunning,
+    Published,
+    Run,
+    RunStatus,
+    ScenarioStatus,
+    TwinInfo,
+)
 from server.liverun import LiveRun, RunPlan, RunRecord, plant_overrides
-from server.monitor import LiveMonitor, MonitorStatus, Watched
+from server.monitor import LiveMonitor, Watched
 from server.priority import DUTY_CHECK_STEPS, FIFO_MAX_DUTY, FIFO_RETURN_DUTY, ask_realtime, check_priority, drop_realtime
 
 T = TypeVar("T")
 
-TRACE_CAPACITY = 60_000  # 10 min at 100 Hz
-SPEED_RANGE = (0.1, 10.0)
-RTF_WINDOW_S = 2.0
-COMMAND_TIMEOUT_S = 5.0
 COPY_ROWS = 2_000  # trace rows copied per hold of the ring's lock (about a millisecond)
-RunState = Literal["running", "paused", "out-of-domain", "failed", "stopped"]
-Run = Literal["main", "twin"]
-
-class LoopNotRunning(RuntimeError):
-    """The sim thread is not there to apply a command."""
-
-
-class Conflict(RuntimeError):
-    """A command that the run's current state forbids (e.g. resuming a run that left its domain)."""
-
-
-class TwinInfo(BaseModel):
-    """The twin flying beside the main run: what it changes and where it stands."""
-
-    model_config = ConfigDict(frozen=True)
-
-    variant: dict[str, bool | str] = Field(description="what the fork asked to change: ude_enabled, checkpoint, attitude, controller")
-    forked_at_t: float = Field(description="sim time of the fork (0 after a reset: both start over together)")
-    checkpoint: CheckpointInfo = Field(description="the N-CCM's weights the twin flies (its controller ccm), or would")
-    controller: str = Field("ccm", description="the twin's control law: ccm, lqr or geometric")
-    ude_enabled: bool
-    attitude: bool = Field(description="attitude loop on")
-
-
-class Building(BaseModel):
-    """A command accepted whose run needs a compiled step the process does not have: it is being
-    built, and the command takes effect when it is ready (``RunStatus.build`` follows it)."""
-
-    model_config = ConfigDict(frozen=True)
-
-    building: str = Field(description="what is being built, e.g. \"twin (attitude off)\"; GET /state's build says when it is done")
-
-
-class BuildStatus(BaseModel):
-    """The last build of a compiled step for a structure the process had none for."""
-
-    model_config = ConfigDict(frozen=True)
-
-    what: str = Field(description="the command that needed it, e.g. \"scenario 'x' (preset acc2026-code)\"")
-    state: Literal["building", "done", "failed"]
-    seconds: float = Field(description="since the build started; its length once done or failed")
-    error: str | None = Field(None, description="why it failed (the command then did not take effect)")
-
-
-class ScenarioStatus(BaseModel):
-    """The scenario the run flies (POST /scenario): its timeline's progress."""
-
-    model_config = ConfigDict(frozen=True)
-
-    name: str
-    duration: float = Field(description="sim time it flies; the run pauses there [s]")
-    events: int = Field(description="events on its timeline")
-    applied: int = Field(description="events applied so far")
-    last: str | None = Field(description="the last event applied, in words")
-    finished: bool = Field(description="its duration is flown and the run paused there (resume flies on without a timeline)")
-
-
-class RunStatus(BaseModel):
-    """What the loop is doing, for the API (its response as is) and the scene's status line."""
-
-    # frozen: a published status is shared by every reader; finite by construction, so no NaN here
-    model_config = ConfigDict(frozen=True)
-
-    state: RunState = Field(description="running | paused | out-of-domain | failed | stopped")
-    reason: str | None = Field(description="why the run left its domain or failed, if it did")
-    t: float
-    step: int
-    speed: float
-    rtf: float = Field(description=f"sim seconds per wall second over the last {RTF_WINDOW_S:g} s of running")
-    lag_s: float = Field(description="how far the sim is behind its schedule [wall s]")
-    steps: int = Field(description="steps since the service started")
-    missed_deadlines: int = Field(description="steps that finished after the next step was due")
-    lag_resets: int = Field(description="times the loop gave up catching up and restarted its clock")
-    step_ms: float = Field(description="mean compute time of one step (EMA) [ms]")
-    scheduling: str = Field(
-        "normal", description="how the sim thread is scheduled: 'SCHED_FIFO N', or 'normal' and why (server.priority)"
-    )
-    trajectory: str
-    seed: int
-    preset: str
-    ude_enabled: bool
-    checkpoint: CheckpointInfo
-    plant: dict[str, dict[str, Any]] = Field(
-        description="the flown plant's overrides of the model, e.g. {'physical': {'m_p': 2.0}}; {} when it is the model"
-    )
-    scenario: ScenarioStatus | None = Field(description="the scenario being flown (POST /scenario), if any")
-    warnings: tuple[str, ...]
-    monitor: MonitorStatus | None = Field(None, description="the live contraction certificate; None when it is off")
-    build: BuildStatus | None = Field(
-        None,
-        description=(
-            "the last build of a compiled step (a scenario with another preset or reference, a twin of such a run"
-            " with the attitude loop switched); None when none was needed. While one runs the run is paused"
-        ),
-    )
-
-
-@dataclass(frozen=True)
-class Published:
-    """One consistent view of the run: the loop's snapshot, the status and the disturbances."""
-
-    version: int
-    snapshot: dict[str, Any]
-    status: RunStatus
-    disturbances: tuple[tuple[int, Disturbance], ...]  # (API id, item) of the ones added while it flies
-    base_disturbance: DisturbanceParams  # the preset's constant and noise
-    run_id: int  # bumps on reset, so readers know the traces restarted
-    twin: TwinInfo | None = None
-    twin_snapshot: dict[str, Any] | None = None
-    twin_id: int = 0  # bumps on every fork, end and reset of a twin
 
 
 @dataclass
@@ -345,6 +246,26 @@ class Runner:
             self._check_no_build()
             self._paused = False
             self._clock.rebase(time.perf_counter())
+
+        self.call(do)
+
+    def step(self, steps: int = 1) -> None:
+        """Fly ``steps`` steps of a paused run (STEP_RANGE), the twin beside it and the scenario's
+        events at theirs, and stay paused. Conflict for a run that is not paused or cannot fly on."""
+        lo, hi = STEP_RANGE
+        if isinstance(steps, bool) or not isinstance(steps, int) or not lo <= steps <= hi:
+            raise ValueError(f"steps {steps!r} outside [{lo}, {hi}]")
+
+        def do() -> None:
+            if not self._paused:
+                raise Conflict("the run is flying: POST /pause first, then step it")
+            self._check_can_fly()
+            self._check_no_build()
+            for _ in range(steps):
+                # not against the clock: a step due at infinity is never a missed deadline
+                self._step(float("inf"))
+                if self._failure or not bool(self._loop.state.alive[0]):
+                    break
 
         self.call(do)
 
@@ -845,7 +766,4 @@ def _check_speed(speed: float) -> float:
     return float(speed)
 
 
-__all__ = [
-    "BuildStatus", "Building", "Conflict", "LoopNotRunning", "Published", "Run", "RunStatus", "Runner", "ScenarioStatus", "TwinInfo",
-    "copy_rows", "scenario0",
-]
+__all__ = ["Runner", "copy_rows", "scenario0"]

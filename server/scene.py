@@ -25,7 +25,7 @@ from server.camera import CameraControl
 from server.campaign_jobs import Campaigns
 from server.campaign_panel import CampaignPanel
 from server.monitor_panel import MonitorPanel, status_line
-from server.runner import Building, Conflict, LoopNotRunning, Published, Runner
+from server.contract import Building, Conflict, LoopNotRunning, Published, Sim
 
 ASSETS = web_assets_dir()
 FORCE_SCALE = 0.5  # m of arrow per N: the preset's 0.3-0.6 N read at a glance
@@ -79,7 +79,7 @@ class Scene:
     """Scene nodes + GUI over ``runner``; ``start()`` launches the drawing thread."""
 
     def __init__(
-        self, server: viser.ViserServer, runner: Runner, *, models_dir: Path, campaigns: Campaigns | None = None, rate_hz: float = 40.0
+        self, server: viser.ViserServer, runner: Sim, *, models_dir: Path, campaigns: Campaigns | None = None, rate_hz: float = 40.0
     ) -> None:
         self.server, self.runner, self.models_dir, self.campaigns = server, runner, models_dir, campaigns
         self.period = 1.0 / rate_hz

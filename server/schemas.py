@@ -26,8 +26,7 @@ from sim_core.scenario import STATE_MAX
 from sim_core.state import N_STATE
 
 from server.checkpoints import check_name
-from server.checkpoints import CheckpointInfo
-from server.runner import SPEED_RANGE, RunState, RunStatus, TwinInfo
+from server.contract import SPEED_RANGE, STEP_RANGE, CheckpointInfo, RunState, RunStatus, TwinInfo
 
 FORCE_MAX_N = 50.0  # per component; enough to push the run out of its domain on purpose
 WIND_MAX_MS = 30.0
@@ -208,6 +207,10 @@ class UdeRequest(_Request):
 
 class SpeedRequest(_Request):
     speed: float = Field(description="sim seconds per wall second", ge=SPEED_RANGE[0], le=SPEED_RANGE[1])
+
+
+class StepRequest(_Request):
+    steps: int = Field(1, description="steps of dt to fly (at 100 Hz: 10 ms each)", ge=STEP_RANGE[0], le=STEP_RANGE[1])
 
 
 class PhysicalRequest(_Arrays, PhysicalOverrides):

@@ -16,6 +16,7 @@ which would pass torch tensors as shared-memory handles).
 from __future__ import annotations
 
 import collections
+import hashlib
 import pickle
 import signal
 import sys
@@ -26,6 +27,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from pathlib import Path
+from typing import Any, Callable
 
 import torch
 from pydantic import BaseModel, ConfigDict
@@ -41,7 +43,7 @@ from server import checkpoints as ckpt
 from server import scenarios
 from server.monitor import EVALUATOR_NICE, LiveMonitor, Watched
 from server.priority import ask_realtime, freeze_startup_objects
-from server.checkpoints import CheckpointInfo
+from server.contract import COMMANDS, CheckpointBytes
 from server.runner import COPY_ROWS, Runner
 
 PUBLISH_WAIT_S = 0.1  # the sender's longest sleep without a publish (it notices a stop in this time)
@@ -196,46 +198,46 @@ class _Models:
         self.size, self._lock = size, threading.Lock()
         self._have: collections.OrderedDict[str, tuple[CCMModel, Watched]] = collections.OrderedDict()
 
-    def get(self, data: bytes, info: CheckpointInfo) -> tuple[CCMModel, Watched]:
+    def get(self, data: bytes) -> tuple[CCMModel, Watched]:
+        key = hashlib.sha256(data).hexdigest()
         with self._lock:
-            hit = self._have.get(info.sha256)
+            hit = self._have.get(key)
             if hit is not None:
-                self._have.move_to_end(info.sha256)
+                self._have.move_to_end(key)
                 return hit
         got = (load_checkpoint(data)[0], Watched(data))
         with self._lock:
-            self._have[info.sha256] = got
+            self._have[key] = got
             while len(self._have) > self.size:
                 self._have.popitem(last=False)
         return got
 
 
+# what a reply carries in place of the runner's own objects: the ring a record's rows are in, by its id
+_REPLIES: dict[str, Callable[[Any], Any]] = {"record": lambda out: (out[0], id(out[1]))}
+
+
 def _dispatch(runner: Runner, models: _Models, name: str, args: tuple, kwargs: dict):
-    """The runner's method ``name``; models arrive as checkpoint bytes."""
-    if name == "set_model":
-        data, info = args
-        model, watched = models.get(data, info)
-        return runner.set_model(model, info, watched=watched)
-    if name == "fork_twin":
-        data, info = kwargs.get("model"), kwargs.get("info")
-        kwargs = {**kwargs, "model": None if data is None else models.get(data, info)[0]}
-        return runner.fork_twin(**kwargs)
-    if name == "record":
-        rec, store = runner.record()
-        return rec, id(store)
-    if name == "plant":
-        return runner.plant
-    if name == "fly":
-        return runner.fly(args[0], Path(args[1]))
-    if name in _COMMANDS:
-        return getattr(runner, name)(*args, **kwargs)
-    raise AttributeError(f"the sim process has no command {name!r}")
+    """Run the command ``name`` of COMMANDS on the runner, its checkpoint bytes loaded."""
+    c = COMMANDS.get(name)
+    if c is None:
+        raise AttributeError(f"the sim process has no command {name!r}")
+    if c.attribute:
+        return getattr(runner, name)
+    if c.checkpoint:
+        loaded = {}
 
+        def model(v):
+            if not isinstance(v, CheckpointBytes):
+                return v
+            loaded["model"], loaded["watched"] = models.get(v.data)
+            return loaded["model"]
 
-_COMMANDS = frozenset({
-    "set_ude", "toggle_ude", "pause", "resume", "set_speed", "reset", "add_disturbance", "remove_disturbance",
-    "clear_disturbances", "end_twin",
-})
+        args, kwargs = tuple(map(model, args)), {k: model(v) for k, v in kwargs.items()}
+        if c.watched and loaded:
+            kwargs["watched"] = loaded["watched"]
+    out = getattr(runner, name)(*args, **kwargs)
+    return _REPLIES.get(name, lambda o: o)(out)
 
 
 def _answer(

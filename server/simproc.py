@@ -26,20 +26,16 @@ import numpy as np
 
 from sim_core.ccm.checkpoint import checkpoint_bytes
 from sim_core.ccm.model import CCMModel
-from sim_core.params import PhysicalParams
 from sim_core.traces import CERTIFICATE_SIGNALS, Traces
 
-from server.checkpoints import CheckpointInfo
-from server.runner import COMMAND_TIMEOUT_S, LoopNotRunning, Published, Run, copy_rows, scenario0
+from server.contract import COMMAND_TIMEOUT_S, COMMANDS, CheckpointBytes, Command, LoopNotRunning, Published, Run
+from server.runner import copy_rows, scenario0
 from server.simhost import HostSetup
 
 T = TypeVar("T")
 
 START_TIMEOUT_S = 300.0  # a cold compiled build takes ~35 s; a loaded machine, more
 STOP_TIMEOUT_S = 10.0
-# commands that load checkpoints in the sim process first (a scenario's, a twin's); no command waits
-# on a compiled build (``Runner.fly`` and ``fork_twin`` answer ``Building`` and go on)
-PLAN_TIMEOUT_S = 30.0
 
 
 class RemoteRunner:
@@ -124,10 +120,6 @@ class RemoteRunner:
     def trace_capacity(self) -> int:
         return self.setup.trace_capacity
 
-    @property
-    def plant(self) -> PhysicalParams:
-        return self._rpc("plant")
-
     def traces(self, *, since: float | None, signals: list[str], run: Run = "main") -> dict[str, np.ndarray]:
         """As ``Runner.traces``."""
         return scenario0(self.with_traces(lambda st: st.arrays(since=since, signals=signals), run=run))
@@ -145,51 +137,18 @@ class RemoteRunner:
     def call(self, fn, **_):
         raise TypeError("the runner steps in the sim process: call() takes no function across it")
 
-    # ----- commands -----
+    # ----- commands: each of COMMANDS is a method of this class (below), sent by _rpc -----
 
-    def set_ude(self, enabled: bool) -> bool:
-        return self._rpc("set_ude", enabled)
-
-    def toggle_ude(self) -> bool:
-        return self._rpc("toggle_ude")
-
-    def pause(self) -> None:
-        self._rpc("pause")
-
-    def resume(self) -> None:
-        self._rpc("resume")
-
-    def set_speed(self, speed: float) -> float:
-        return self._rpc("set_speed", speed)
-
-    def reset(self, **kwargs) -> None:
-        self._rpc("reset", **kwargs)
-
-    def fly(self, doc, models_dir):
-        return self._rpc("fly", doc, str(models_dir), timeout=PLAN_TIMEOUT_S)
-
-    def add_disturbance(self, item) -> int:
-        return self._rpc("add_disturbance", item)
-
-    def remove_disturbance(self, item_id: int) -> bool:
-        return self._rpc("remove_disturbance", item_id)
-
-    def clear_disturbances(self) -> None:
-        self._rpc("clear_disturbances")
-
-    def set_model(self, model: CCMModel, info: CheckpointInfo) -> None:
-        self._rpc("set_model", checkpoint_bytes(model), info)
-
-    def fork_twin(self, *, model: CCMModel | None = None, info: CheckpointInfo | None = None, **kwargs):
-        data = None if model is None else checkpoint_bytes(model)
-        return self._rpc("fork_twin", model=data, info=info, timeout=PLAN_TIMEOUT_S, **kwargs)
-
-    def end_twin(self) -> bool:
-        return self._rpc("end_twin")
+    def _command(self, c: Command, *args, **kwargs) -> Any:
+        """Run the command ``c`` in the sim process, its N-CCM sent as checkpoint bytes."""
+        if c.checkpoint:
+            args = tuple(_as_bytes(a) for a in args)
+            kwargs = {k: _as_bytes(v) for k, v in kwargs.items()}
+        return self._rpc(c.name, *args, timeout=c.timeout_s, **kwargs)
 
     def recording(self):
         """As ``Runner.recording``: the record from the sim process, the rows from the copy."""
-        rec, key = self._rpc("record")
+        rec, key = self.record()
         deadline = time.monotonic() + COMMAND_TIMEOUT_S
         while True:  # the rows up to the record's step follow it within a publish or two
             with self._trace_lock:
@@ -267,6 +226,27 @@ class RemoteRunner:
         for fut in list(self._pending.values()):
             if not fut.done():
                 fut.set_exception(LoopNotRunning(why))
+
+
+def _as_bytes(v: Any) -> Any:
+    return CheckpointBytes(checkpoint_bytes(v)) if isinstance(v, CCMModel) else v
+
+
+def _sent(c: Command):
+    """RemoteRunner's method (or property) for the command ``c``."""
+    if c.attribute:
+        return property(lambda self: self._command(c), doc=f"As ``Runner.{c.name}``, read in the sim process.")
+
+    def send(self: RemoteRunner, *args, **kwargs):
+        return self._command(c, *args, **kwargs)
+
+    send.__name__ = send.__qualname__ = c.name
+    send.__doc__ = f"As ``Runner.{c.name}``, run in the sim process."
+    return send
+
+
+for _c in COMMANDS.values():
+    setattr(RemoteRunner, _c.name, _sent(_c))
 
 
 def _apply(have: tuple[int, Traces] | None, part: tuple) -> tuple[int, Traces]:

@@ -293,6 +293,40 @@ def test_pause_resume(fresh):
     wait_sim(fresh, t + 0.1, timeout=10)
 
 
+def _x_at_step(api, step: int) -> list[float]:
+    tr = api.get("/traces", params={"signals": "x"}).json()
+    return tr["x"][step - 1]  # row k holds the state after step k + 1
+
+
+def test_step_flies_a_paused_run_as_it_would_have_flown(fresh):
+    """POST /step on a paused run: the steps it flies are the run's own (seeded noise and all),
+    bit for bit those of the same run flown straight, and the run stays paused."""
+    assert fresh.post("/step").status_code == 409  # flying
+    fresh.post("/speed", json={"speed": 10.0}).raise_for_status()
+    straight = wait_sim(fresh, 1.5)["step"]
+    fresh.post("/reset", json={"trajectory": "figure8", "seed": 0}).raise_for_status()
+    k = fresh.post("/pause").json()["step"]
+    assert k < straight - 100
+    while k < straight:
+        r = fresh.post("/step", json={"steps": min(100, straight - k)})
+        assert r.status_code == 200, r.text
+        assert r.json()["state"] == "paused" and r.json()["step"] == min(k + 100, straight)
+        k = r.json()["step"]
+    time.sleep(0.2)
+    assert state(fresh)["step"] == straight, "a stepped run must stay paused"
+    stepped = _x_at_step(fresh, straight)
+    fresh.post("/reset", json={"trajectory": "figure8", "seed": 0}).raise_for_status()
+    wait_sim(fresh, 1.6)
+    assert _x_at_step(fresh, straight) == stepped
+    assert fresh.post("/step", json={"steps": 1}).status_code == 409
+
+
+@pytest.mark.parametrize("body", [{"steps": 0}, {"steps": 101}, {"steps": 1.5}, {"steps": "one"}, {"steps": None}, {"n": 1}])
+def test_step_bad_bodies(api, body):
+    r = api.post("/step", json=body)
+    assert r.status_code == 422, (body, r.text)
+
+
 def test_reset_trajectory_seed_x0(fresh):
     r = fresh.post("/reset", json={"trajectory": "hover", "seed": 7})
     assert r.status_code == 200, r.text

@@ -11,7 +11,8 @@ from sim_core.closed_loop import ClosedLoop
 from sim_core.params import preset
 
 from server import checkpoints as ckpt
-from server.runner import Conflict, LoopNotRunning, Runner
+from server.contract import Conflict, LoopNotRunning
+from server.runner import Runner
 from server.testing import wait_until
 
 

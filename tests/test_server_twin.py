@@ -74,6 +74,7 @@ def test_bad_variants_are_refused_and_change_nothing(api, body, status, words):
 
 def test_fork_state_traces_and_end(api):
     assert state(api)["twin"] is None
+    assert api.get("/twin").status_code == 404
     assert api.get("/traces", params={"run": "twin"}).status_code == 404
     r = api.post("/twin", json={"variant": {"ude_enabled": False}})
     assert r.status_code == 200, r.text
@@ -83,6 +84,8 @@ def test_fork_state_traces_and_end(api):
     wait_until(lambda: state(api)["t"] > twin["forked_at_t"] + 1.0, timeout=30, what="1 s of lockstep")
     s = state(api)
     assert s["twin"]["alive"] and len(s["twin"]["drone_pos"]) == 3
+    got = api.get("/twin").json()  # what /state shows under twin, a publish or two later
+    assert {k: got[k] for k in twin} == twin and got["alive"] and len(got["x"]) == 18
     tr = api.get("/traces", params={"run": "twin", "signals": "x,payload_error"}).json()
     main = api.get("/traces", params={"signals": "x,x_ref", "since": twin["forked_at_t"] - 1e-9}).json()
     assert tr["t"][0] == pytest.approx(twin["forked_at_t"]) and len(tr["x"][0]) == 18
@@ -98,6 +101,7 @@ def test_fork_state_traces_and_end(api):
     assert csv.status_code == 200 and csv.text.startswith("t,payload_error_0")
     assert api.delete("/twin").json() == {"ended": True}
     assert api.delete("/twin").json() == {"ended": False}
+    assert api.get("/twin").status_code == 404
     assert state(api)["twin"] is None and api.get("/traces", params={"run": "twin"}).status_code == 404
 
 
