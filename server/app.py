@@ -1,5 +1,5 @@
 """Wiring of the live service: the viser scene and FastAPI in this process, the runner in the
-sim process (``server.simproc``; or in a thread here), and ``serve``.
+sim process (``server.http.client``; or in a thread here), and ``serve``.
 
 ``Service`` is what ``serve`` runs and what the tests start on free ports (port 0).
 """
@@ -23,14 +23,11 @@ from sim_core.params import preset as make_preset
 
 from server import checkpoints as ckpt
 from server import priority
-from server.api import create_app
-from server.campaign_jobs import Campaigns
-from server.monitor import EVALUATOR_NICE
-from server.contract import TRACE_CAPACITY, Sim
-from server.runner import Runner
-from server.simhost import HostSetup, build_runner
-from server.simproc import RemoteRunner
-from server.scene import Scene
+from server.http.app import create_app
+from server.campaigns.jobs import Campaigns
+from server.contract import EVALUATOR_NICE, TRACE_CAPACITY, HostSetup, Sim
+from server.http.client import RemoteRunner
+from server.scene.live import Scene
 
 START_TIMEOUT_S = 15.0
 GIL_SWITCH_S = 0.0005  # see Service.start
@@ -60,9 +57,9 @@ def _check_free(host: str, port: int) -> None:
 
 class Service:
     """One simulation served over REST (api_port) and viser (viser_port); 0 picks free ports.
-    monitor: evaluate the contraction certificate along the run (``server.monitor``), in a
+    monitor: evaluate the contraction certificate along the run (``server.sim.monitor``), in a
     process at monitor_nice above the service's (19, the lowest priority: the steps come first).
-    sim_process: step the loop in a process of its own (``server.simproc``); False: in a thread
+    sim_process: step the loop in a process of its own (``server.http.client``); False: in a thread
     of this one, where ``runner.call`` and the loop itself are at hand (tests). sim_priority: the
     sim thread's SCHED_FIFO priority, 0 for normal scheduling (``server.priority``; None: its
     default, 10 or $SLUNGSIM_SIM_PRIORITY).
@@ -107,6 +104,8 @@ class Service:
             ckpt.load_named(models_dir, checkpoint)  # a bad name or file is refused here, before a process starts
             self.runner: Sim = RemoteRunner(setup)
         else:
+            from server.sim.host import build_runner  # the sim process's modules, in this one
+
             self.runner = build_runner(**{**setup.model_dump(), "models_dir": models_dir})
         self.campaigns = Campaigns(models_dir)
         self._api_port, self._viser_port = api_port, viser_port

@@ -1,11 +1,11 @@
 """What the HTTP process and the sim process agree on: the run as it is published, the
-refusals, the command table and ``Sim``, the interface that ``server.runner.Runner`` (stepping in
-this process) and ``server.simproc.RemoteRunner`` (its client in the HTTP process, for a runner in
+refusals, the command table and ``Sim``, the interface that ``server.sim.runner.Runner`` (stepping in
+this process) and ``server.http.client.RemoteRunner`` (its client in the HTTP process, for a runner in
 the sim process) both implement.
 
 A command is written once: a row in ``COMMANDS``, a ``Runner`` method of that name that runs it
 in the sim thread, and the route or panel control that calls it. ``RemoteRunner`` sends and
-``server.simhost`` runs every row without code of their own.
+``server.sim.host`` runs every row without code of their own.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ COMMAND_TIMEOUT_S = 5.0
 # commands that load checkpoints in the sim process first (a scenario's, a twin's); no command waits
 # on a compiled build (``Runner.fly`` and ``fork_twin`` answer ``Building`` and go on)
 PLAN_TIMEOUT_S = 30.0
+EVALUATOR_NICE = 19  # the certificate monitor's: the lowest priority, so on a busy machine the steps come first
 
 
 class CheckpointInfo(BaseModel):
@@ -180,6 +181,24 @@ class Published:
     twin_id: int = 0  # bumps on every fork, end and reset of a twin
 
 
+class HostSetup(BaseModel):
+    """What the sim process builds its runner from (``build_runner``'s arguments)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    models_dir: str
+    checkpoint: str
+    trajectory: str
+    preset: str
+    compile: bool
+    trace_capacity: int
+    speed: float
+    warnings: tuple[str, ...] = ()
+    monitor: bool = True
+    monitor_nice: int = EVALUATOR_NICE
+    priority: int = 0
+
+
 # ----- the commands -----
 
 
@@ -249,7 +268,7 @@ class Sim(Protocol):
     def traces(self, *, since: float | None, signals: list[str], run: Run = "main") -> dict[str, np.ndarray]: ...
     def with_traces(self, fn: Callable[[Traces], T], *, run: Run = "main") -> T: ...
     def recording(self) -> tuple[Any, dict[str, np.ndarray]]:
-        """(the run's ``server.liverun.RunRecord``, its traces up to the same step)."""
+        """(the run's ``server.sim.liverun.RunRecord``, its traces up to the same step)."""
 
     def set_ude(self, enabled: bool) -> bool: ...
     def toggle_ude(self) -> bool: ...
@@ -274,6 +293,6 @@ class Sim(Protocol):
 
 
 __all__ = [
-    "COMMANDS", "BuildStatus", "Building", "CheckpointBytes", "CheckpointInfo", "Command", "Conflict", "LoopNotRunning",
+    "COMMANDS", "BuildStatus", "Building", "CheckpointBytes", "CheckpointInfo", "Command", "Conflict", "HostSetup", "LoopNotRunning",
     "MonitorStatus", "Published", "Run", "RunState", "RunStatus", "ScenarioStatus", "Sim", "TwinInfo",
 ]

@@ -50,7 +50,7 @@ from server.testing import spawn_serve
 
 PROBE_START_S = 2.0  # the bench's start-up transient
 PROBE_EVERY_S = 0.05
-SERVE_TRACE_SECONDS = 600.0  # serve --trace-seconds default (server.runner.TRACE_CAPACITY at 100 Hz)
+SERVE_TRACE_SECONDS = 600.0  # serve --trace-seconds default (server.contract.TRACE_CAPACITY at 100 Hz)
 
 POLL_KINDS = ("state", "traces")
 # out of every 20 clients of the mixed run

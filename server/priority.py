@@ -20,7 +20,7 @@ SIM_PRIORITY = 10  # SCHED_FIFO priority (1-99) of the sim and publish threads; 
 MIN_CPUS = 2  # on one core a loop that cannot keep up would leave the service 5 % of it
 # A sim thread whose steps take more than this share of the period (the eager step, a high speed)
 # runs nearly flat out, and would hold a core at real-time priority: it drops to normal
-# scheduling until they take less than FIFO_RETURN_DUTY of it again (``server.runner.Runner``
+# scheduling until they take less than FIFO_RETURN_DUTY of it again (``server.sim.runner.Runner``
 # checks every DUTY_CHECK_STEPS steps). A compiled step with a twin under load takes 30-45 %.
 FIFO_MAX_DUTY = 0.8
 FIFO_RETURN_DUTY = 0.5

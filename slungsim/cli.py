@@ -53,7 +53,7 @@ def _add_html_option(sp) -> None:
 
     def write_html(args, tr, params, title) -> None:
         if args.html:
-            from server.export import write_flight_html
+            from server.scene.page import write_flight_html
 
             write_flight_html(args.html, tr, params.plant_physical(), title=f"slungsim: {title}")
 

@@ -21,8 +21,8 @@ from sim_core.dynamics import drone_positions
 from sim_core.params import preset
 
 from server.app import Service
-from server.camera import FOV_RAD, VIEW_DIRECTION, framing
-from server.export import FPS, flight_page, sample_flight
+from server.scene.camera import FOV_RAD, VIEW_DIRECTION, framing
+from server.scene.page import FPS, flight_page, sample_flight
 from server.testing import models_copy, wait_until, with_buffers
 
 from support import PHYSICAL, slungsim
@@ -159,8 +159,8 @@ pytestmark = pytest.mark.xdist_group("export")  # its module-scoped service star
 def idle(tmp_path_factory):
     """The service's API over a runner that never starts: (runner, GET on the app)."""
     from server import checkpoints as ckpt
-    from server.api import create_app
-    from server.runner import Runner
+    from server.http.app import create_app
+    from server.sim.runner import Runner
     from sim_core.closed_loop import ClosedLoop
 
     models = models_copy(tmp_path_factory.mktemp("models"))

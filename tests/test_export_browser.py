@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from server.export import flight_page, sample_flight
+from server.scene.page import flight_page, sample_flight
 from server.testing import wait_until
 from support import CHROMIUM, CHROMIUM_ARGS as ARGS
 from support import PHYSICAL

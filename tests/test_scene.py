@@ -14,7 +14,7 @@ from sim_core.params import preset
 
 from server.app import Service
 from server.checkpoints import FALLBACK_NAME
-from server.scene import ASSETS, load_obj
+from server.scene.live import ASSETS, load_obj
 from server.testing import models_copy, wait_until
 
 from support import gui, listen
@@ -121,7 +121,7 @@ def test_status_line_reports_the_loop(svc):
 
 def test_the_certificate_colours_the_trail_and_reaches_the_status_line(svc):
     """The shipped fallback (the authors' networks) fails the contraction condition along its flight."""
-    from server.monitor_panel import FAILS
+    from server.scene.monitor_panel import FAILS
 
     api = httpx.Client(base_url=svc.api_url, timeout=10)
     api.post("/reset", json={"trajectory": "figure8"}).raise_for_status()

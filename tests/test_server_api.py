@@ -262,7 +262,7 @@ def test_the_schema_says_exactly_one_kind(api):
 
 def test_a_step_that_went_nan_reports_no_forces(svc):
     """A failed step's forces are NaN; /state reports null forces, never null numbers."""
-    from server.api import state_response
+    from server.http.app import state_response
 
     p = svc.runner.latest
     nan_snapshot = {

@@ -18,7 +18,7 @@ from support import gui, listen
 from sim_core.campaign import run_campaign, spec
 
 from server.app import Service
-from server.campaign_jobs import LIMITS, CampaignRequest, Campaigns
+from server.campaigns.jobs import LIMITS, CampaignRequest, Campaigns
 from server.testing import is_our_child, models_copy, wait_until
 
 TINY = {"scenarios": 8, "duration": 0.5, "seed": 5, "arms": [{"name": "UDE on", "ude": True}, {"name": "UDE off", "ude": False}]}
@@ -236,8 +236,8 @@ def test_panel_starts_a_campaign_and_draws_its_bands(svc, api):
 
 
 def test_the_panel_says_no_bound_applies_to_an_arm_that_is_not_certified(tmp_path):
-    from server.campaign_jobs import Job
-    from server.campaign_panel import status_markdown
+    from server.campaigns.jobs import Job
+    from server.scene.campaign_panel import status_markdown
 
     doc = {"scenarios": 2, "duration": 1.0, "arms": [{"name": "ccm"}, {"name": "lqr", "controller": "lqr"}]}
     job = Job(id="c1", campaign=CampaignRequest.model_validate(doc), folder=tmp_path, steps_per_flight=100, state="done")

@@ -23,8 +23,9 @@ from slungsim.cli import main as slungsim
 
 from server import checkpoints as ckpt
 from server.app import Service
-from server.encode import TraceBodies
-from server.monitor import EVALUATOR_NICE, LiveMonitor
+from server.http.encode import TraceBodies
+from server.contract import EVALUATOR_NICE
+from server.sim.monitor import LiveMonitor
 from server.testing import models_copy, wait_until
 
 from support import contraction_by_autograd

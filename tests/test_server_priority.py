@@ -119,7 +119,7 @@ def test_runner_reports_how_its_sim_thread_is_scheduled():
     from sim_core.params import preset
 
     from server import checkpoints as ckpt
-    from server.runner import Runner
+    from server.sim.runner import Runner
 
     model, info = ckpt.load_named(models_dir(), ckpt.default_name(models_dir())[0])
     r = Runner(ClosedLoop(preset("paper"), model, trajectory="hover"), checkpoint=info, priority=2)
@@ -146,7 +146,7 @@ def test_a_loop_that_takes_most_of_its_period_leaves_fifo():
     from sim_core.params import preset
 
     from server import checkpoints as ckpt
-    from server.runner import Runner
+    from server.sim.runner import Runner
 
     model, info = ckpt.load_named(models_dir(), ckpt.default_name(models_dir())[0])
     r = Runner(ClosedLoop(preset("paper"), model, trajectory="hover"), checkpoint=info, priority=2, speed=10.0)

@@ -12,7 +12,7 @@ from sim_core.params import preset
 
 from server import checkpoints as ckpt
 from server.contract import Conflict, LoopNotRunning
-from server.runner import Runner
+from server.sim.runner import Runner
 from server.testing import wait_until
 
 

@@ -24,10 +24,10 @@ from sim_core.recording import load_recording, replay
 from sim_core.scenario import MAX_EVENTS, SetUDE, parse_scenario, run_scenario
 
 from server import checkpoints as ckpt
-from server import scenarios
-from server.api import create_app
-from server.runner import Runner
-from server.schemas import DisturbanceRequest
+from server.sim.plan import plan
+from server.http.app import create_app
+from server.sim.runner import Runner
+from server.http.schemas import DisturbanceRequest
 from server.testing import models_copy, wait_until
 
 
@@ -44,7 +44,7 @@ def models(tmp_path_factory):
 @pytest.fixture(scope="module")
 def runner(models):
     model, info = ckpt.load_named(models, ckpt.DEFAULT_NAME)
-    r = Runner(ClosedLoop(preset("paper"), model, trajectory="figure8"), checkpoint=info, speed=10.0, planner=scenarios.plan)
+    r = Runner(ClosedLoop(preset("paper"), model, trajectory="figure8"), checkpoint=info, speed=10.0, planner=plan)
     r.start()
     yield r
     r.stop()
@@ -152,7 +152,7 @@ def test_a_compiled_live_run_replays_compiled_bit_for_bit(models, tmp_path):
     loop = ClosedLoop(preset("paper"), model, trajectory="figure8", compile=True)
     loop.step()
     loop.reset()
-    r = Runner(loop, checkpoint=info, speed=10.0, planner=scenarios.plan)
+    r = Runner(loop, checkpoint=info, speed=10.0, planner=plan)
     r.start()
     try:
         with TestClient(create_app(r, models_dir=models)) as api:

@@ -77,7 +77,7 @@ def test_port_range(flag, monkeypatch, capsys):
 
 def test_a_failed_compile_falls_back_to_the_eager_step(monkeypatch):
     import server.app as app
-    import server.simhost as simhost
+    import server.sim.host as simhost
 
     class NoCompiler(simhost.ClosedLoop):
         def __init__(self, *a, compile: bool = False, **kw):

@@ -13,8 +13,7 @@ from sim_core.closed_loop import StepRecord
 from sim_core.traces import CERTIFICATE_SIGNALS, Traces
 
 from server.app import Service
-from server.simhost import ring_update
-from server.simproc import _apply
+from server.rings import apply_part, ring_update
 from server.testing import models_copy, wait_until
 
 
@@ -48,19 +47,19 @@ def test_the_copy_of_a_ring_follows_appends_late_fills_and_wraps():
             src.fill(row, {"ccm_max_eig": np.array([-0.1 * k]), "ccm_energy": np.array([float(k)])})
         if k % 2:  # a publish every other append: some messages carry two rows
             part, cur = ring_update(src, cur)
-            copy = _apply(copy, part)
+            copy = apply_part(copy, part)
             _same(src, copy[1])
     for row in held:
         src.fill(row, {"ccm_max_eig": np.array([1.0]), "ccm_energy": np.array([2.0])})
     part, cur = ring_update(src, cur)
-    copy = _apply(copy, part)
+    copy = apply_part(copy, part)
     _same(src, copy[1])
     assert np.isfinite(copy[1].arrays(signals=["ccm_max_eig"])["ccm_max_eig"]).any()
     # a new ring (a reset) replaces the copy
     fresh = Traces(8, 1, late=CERTIFICATE_SIGNALS)
     fresh.append(_rec(0.0))
     part, cur = ring_update(fresh, cur)
-    again = _apply(copy, part)
+    again = apply_part(copy, part)
     assert again[1] is not copy[1]
     _same(fresh, again[1])
 

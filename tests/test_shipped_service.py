@@ -20,7 +20,7 @@ from sim_core.recording import Recording, load_recording, replay
 
 from server import priority
 from server.checkpoints import DEFAULT_NAME, FALLBACK_NAME
-from server.simproc import RemoteRunner
+from server.http.client import RemoteRunner
 from server.testing import is_our_child, models_copy, wait_until
 from support import shipped_service
 

@@ -22,7 +22,7 @@ TINY = {
     "trials": 2,
     "certify_samples": 256,
     "certify_horizon_s": 2.0,
-    "train": {"n_train": 2048, "n_val": 256, "batch": 32, "epochs": 2, "warmup_steps": 0, "lr_final": 0.0, "compile": False, "threads": 1},
+    "train": {"n_train": 2048, "n_val": 256, "batch": 32, "epochs": 2, "warmup_steps": 0, "lr_final": 0.0, "compile": False},
     "space": {"lr": {"choice": [1e-5, 2e-2]}, "metric_hidden": {"choice": [16, 24]}},
 }
 GOOD, POOR = 2e-2, 1e-5  # after 2 x 64 steps: p1 well above 0, and still 0

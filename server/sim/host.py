@@ -1,7 +1,7 @@
 """The sim process: the ``Runner`` stepping in an interpreter of its own, so that no request,
 scene update or trace download of the service holds its GIL.
 
-``server.simproc.RemoteRunner`` starts it (``python -m server.simhost CMD_FD PUB_FD SETUP``) and
+``server.http.client.RemoteRunner`` starts it (``python -m server.sim.host CMD_FD PUB_FD SETUP``) and
 speaks to it over two socket pairs:
 
 - cmd: the service's commands, each run by a worker thread here (a slow one, a loop build, does
@@ -24,13 +24,11 @@ import threading
 import time
 import traceback
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any, Callable
 
 import torch
-from pydantic import BaseModel, ConfigDict
 
 from sim_core.ccm.checkpoint import load_checkpoint
 from sim_core.ccm.model import CCMModel
@@ -40,11 +38,12 @@ from sim_core.traces import Traces
 from sim_core.twin import prepare
 
 from server import checkpoints as ckpt
-from server import scenarios
-from server.monitor import EVALUATOR_NICE, LiveMonitor, Watched
+from server.sim.plan import plan
+from server.sim.monitor import LiveMonitor, Watched
 from server.priority import ask_realtime, freeze_startup_objects
-from server.contract import COMMANDS, CheckpointBytes
-from server.runner import COPY_ROWS, Runner
+from server.contract import COMMANDS, EVALUATOR_NICE, CheckpointBytes, HostSetup
+from server.rings import Cursor, ring_update
+from server.sim.runner import Runner
 
 PUBLISH_WAIT_S = 0.1  # the sender's longest sleep without a publish (it notices a stop in this time)
 # At most one message per SEND_GAP_S, with every step's rows since the last: the pickling here
@@ -53,24 +52,6 @@ PUBLISH_WAIT_S = 0.1  # the sender's longest sleep without a publish (it notices
 SEND_GAP_S = 0.02
 RPC_THREADS = 4
 MODEL_CACHE = 8
-
-
-class HostSetup(BaseModel):
-    """What the sim process builds its runner from (``build_runner``'s arguments)."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    models_dir: str
-    checkpoint: str
-    trajectory: str
-    preset: str
-    compile: bool
-    trace_capacity: int
-    speed: float
-    warnings: tuple[str, ...] = ()
-    monitor: bool = True
-    monitor_nice: int = EVALUATOR_NICE
-    priority: int = 0
 
 
 def build_runner(
@@ -87,7 +68,7 @@ def build_runner(
     watch = LiveMonitor(model, params, nice=monitor_nice) if monitor else None
     return Runner(
         loop, checkpoint=info, speed=speed, trace_capacity=trace_capacity, warnings=tuple(warnings), monitor=watch,
-        priority=priority, planner=scenarios.plan,
+        priority=priority, planner=plan,
     )
 
 
@@ -108,45 +89,12 @@ def _compiled_loop(params, model, trajectory: str, warnings: list[str]) -> Close
         return None
 
 
-# ----- the rings, as the sender ships them -----
-
-
-@dataclass
-class _Cursor:
-    """How far one ring was shipped: rows before ``sent``, and the held rows among them."""
-
-    ring: Traces
-    sent: int
-    pending: set[int] = field(default_factory=set)
-
-
-def ring_update(ring: Traces | None, cur: _Cursor | None) -> tuple[tuple | None, _Cursor | None]:
-    """(the message part for ``ring``, its new cursor); under the rings' lock. The part is
-    (ring key, capacity, batch, [(first, rows), ...], held rows); the cursor holds the ring, so
-    its key (its id) is not reused while the copy follows it."""
-    if ring is None:
-        return None, None
-    if cur is None or cur.ring is not ring:
-        cur = _Cursor(ring, sent=max(0, ring.count - ring.capacity))
-    held = set(ring.held)
-    parts = []
-    for r in sorted(cur.pending - held):  # their late values came in
-        if r >= ring.count - ring.capacity:
-            parts.append(ring.rows(r, r + 1, signals=list(ring.late)))
-    hi = min(ring.count, cur.sent + COPY_ROWS)
-    if hi > cur.sent:
-        parts.append(ring.rows(cur.sent, hi, signals=list(ring.data)))
-    cur.pending = {r for r in held if r < hi}
-    cur.sent = hi
-    return (id(ring), ring.capacity, ring.batch, parts, sorted(held)), cur
-
-
 def _sender(runner: Runner, pub: Connection, stop: threading.Event, priority: int, now: threading.Event) -> None:
     """Ships the run to the service after publishes, SEND_GAP_S apart unless ``now`` is set (a
     command was answered: its caller waits for the version that shows its effect)."""
     # as the sim thread: preempted while it pickles, it would hold the GIL the sim thread waits for
     ask_realtime(priority)
-    cursors: list[_Cursor | None] = [None, None]
+    cursors: list[Cursor | None] = [None, None]
     last = 0.0
     while not stop.is_set():
         # woken by a publish, or after a while for the late certificate values of a paused run

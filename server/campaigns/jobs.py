@@ -1,7 +1,7 @@
 """Monte-Carlo campaigns of the live service: the document it accepts, and the jobs that fly them.
 
 A job runs ``sim_core.campaign.run_campaign`` in a spawned worker process
-(``server.campaign_worker``), one at a time, so the sim thread of the service shares neither its
+(``server.campaigns.worker``), one at a time, so the sim thread of the service shares neither its
 GIL nor its torch threads. Progress comes back as counts over a pipe; the results are files in
 a temporary folder per job, removed when the job is deleted, evicted or the service stops.
 """
@@ -27,9 +27,9 @@ from sim_core.campaign import spec
 from sim_core.campaign.bound import Bound
 from sim_core.params import preset
 
-from server import campaign_worker
+from server.campaigns import worker as campaign_worker
 from server import checkpoints as ckpt
-from server.schemas import CHECKPOINT_NAME_PATTERN
+from server.http.schemas import CHECKPOINT_NAME_PATTERN
 
 JobState = Literal["queued", "running", "done", "failed", "cancelled"]
 ACTIVE = ("queued", "running")

@@ -44,14 +44,12 @@ from server.contract import (
     ScenarioStatus,
     TwinInfo,
 )
-from server.liverun import LiveRun, RunPlan, RunRecord, plant_overrides
-from server.monitor import LiveMonitor, Watched
+from server.rings import copy_rows, scenario0
+from server.sim.liverun import LiveRun, RunPlan, RunRecord, plant_overrides
+from server.sim.monitor import LiveMonitor, Watched
 from server.priority import DUTY_CHECK_STEPS, FIFO_MAX_DUTY, FIFO_RETURN_DUTY, ask_realtime, check_priority, drop_realtime
 
 T = TypeVar("T")
-
-COPY_ROWS = 2_000  # trace rows copied per hold of the ring's lock (about a millisecond)
-
 
 @dataclass
 class _Clock:
@@ -86,9 +84,9 @@ class Runner:
 
     speed: sim seconds per wall second. max_lag_s: past this much delay the loop stops
     trying to catch up and restarts its clock (counted in ``lag_resets``). monitor: evaluates
-    the contraction certificate of the main run's steps (``server.monitor``). priority: the
+    the contraction certificate of the main run's steps (``server.sim.monitor``). priority: the
     sim thread's SCHED_FIFO priority (``server.priority``; 0: normal scheduling). planner:
-    what ``fly`` plans a scenario with (``server.scenarios.plan``).
+    what ``fly`` plans a scenario with (``server.sim.plan.plan``).
     """
 
     def __init__(
@@ -339,7 +337,7 @@ class Runner:
 
     def fly(self, doc, models_dir) -> Building | None:
         """Plan the scenario, shipped name or recording ``doc`` with the runner's planner
-        (``server.scenarios.plan``) against the flown loop and start it; its PlanError for one the
+        (``server.sim.plan.plan``) against the flown loop and start it; its PlanError for one the
         service cannot fly. A plan whose loop needs a compiled step built returns ``Building`` at
         once and starts when it is ready."""
         if self._planner is None:
@@ -740,25 +738,6 @@ class Runner:
         )
 
 
-def copy_rows(store: Traces, lock: threading.Lock, steps: int) -> dict[str, np.ndarray]:
-    """Rows 0..steps-1 of a live ring (those it still holds; scenario 0: t (N,), each signal
-    (N, *shape)), copied a few at a time under ``lock`` so that its writer never waits long."""
-    parts, k = [], 0
-    while k < steps:
-        with lock:
-            first, rows = store.rows(k, min(k + COPY_ROWS, steps))
-        parts.append(rows)
-        k = first + len(rows["t"]) if len(rows["t"]) else steps
-    empty = store.rows(0, 0)[1]
-    out = {name: np.concatenate([p[name] for p in parts]) for name in empty} if parts else empty
-    return scenario0(out)
-
-
-def scenario0(a: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Ring arrays (t (N,), each signal (N, B, *shape)) of scenario 0: each (N, *shape)."""
-    return {k: v if k == "t" else v[:, 0] for k, v in a.items()}
-
-
 def _check_speed(speed: float) -> float:
     lo, hi = SPEED_RANGE
     if not lo <= speed <= hi:
@@ -766,4 +745,4 @@ def _check_speed(speed: float) -> float:
     return float(speed)
 
 
-__all__ = ["Runner", "copy_rows", "scenario0"]
+__all__ = ["Runner"]

@@ -1,5 +1,5 @@
 """``RemoteRunner``: the ``Runner`` interface of a runner that steps in the sim process
-(``server.simhost``). Reads (``latest``, ``traces``, ``with_traces``) are served from the copies
+(``server.sim.host``). Reads (``latest``, ``traces``, ``with_traces``) are served from the copies
 this process keeps of the run and its rings; commands go to the sim process and return once
 the run published here shows their effect, as a ``Runner``'s do.
 
@@ -26,11 +26,10 @@ import numpy as np
 
 from sim_core.ccm.checkpoint import checkpoint_bytes
 from sim_core.ccm.model import CCMModel
-from sim_core.traces import CERTIFICATE_SIGNALS, Traces
+from sim_core.traces import Traces
 
-from server.contract import COMMAND_TIMEOUT_S, COMMANDS, CheckpointBytes, Command, LoopNotRunning, Published, Run
-from server.runner import copy_rows, scenario0
-from server.simhost import HostSetup
+from server.contract import COMMAND_TIMEOUT_S, COMMANDS, CheckpointBytes, Command, HostSetup, LoopNotRunning, Published, Run
+from server.rings import apply_part, copy_rows, scenario0
 
 T = TypeVar("T")
 
@@ -65,7 +64,7 @@ class RemoteRunner:
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}  # the modules we see
         fds = (cmd_theirs.fileno(), pub_theirs.fileno())
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "server.simhost", *map(str, fds), self.setup.model_dump_json()],
+            [sys.executable, "-m", "server.sim.host", *map(str, fds), self.setup.model_dump_json()],
             pass_fds=fds, stdin=subprocess.DEVNULL, env=env,
         )
         cmd_theirs.close()
@@ -210,8 +209,8 @@ class RemoteRunner:
             _, p, main, twin = msg
             if main is not None:  # None: the last word of a stopped run, its rings as they are
                 with self._trace_lock:
-                    self._rings["main"] = _apply(self._rings["main"], main)
-                    self._rings["twin"] = None if twin is None else _apply(self._rings["twin"], twin)
+                    self._rings["main"] = apply_part(self._rings["main"], main)
+                    self._rings["twin"] = None if twin is None else apply_part(self._rings["twin"], twin)
             with self._seen:
                 self._latest = p
                 self._seen.notify_all()
@@ -247,16 +246,6 @@ def _sent(c: Command):
 
 for _c in COMMANDS.values():
     setattr(RemoteRunner, _c.name, _sent(_c))
-
-
-def _apply(have: tuple[int, Traces] | None, part: tuple) -> tuple[int, Traces]:
-    key, capacity, batch, rows, held = part
-    if have is None or have[0] != key:  # another ring there (a reset): a fresh copy
-        have = (key, Traces(capacity, batch, late=CERTIFICATE_SIGNALS))
-    for first, r in rows:
-        have[1].write(first, r)
-    have[1].held = held
-    return have
 
 
 def _stopped(p: Published) -> Published:

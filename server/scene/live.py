@@ -14,20 +14,19 @@ import torch
 import viser
 from viser import uplot
 
-from sim_core.assets import web_assets_dir
 from sim_core.ccm.checkpoint import CheckpointError
 from sim_core.disturbance import DrydenTurbulence, WindDisturbance
 from sim_core.reference import OMEGA, TRAJECTORIES, payload_path
 
 from server import checkpoints as ckpt
 from server import scenarios
-from server.camera import CameraControl
-from server.campaign_jobs import Campaigns
-from server.campaign_panel import CampaignPanel
-from server.monitor_panel import MonitorPanel, status_line
+from server.scene.camera import CameraControl
+from server.campaigns.jobs import Campaigns
+from server.scene.campaign_panel import CampaignPanel
+from server.scene.monitor_panel import MonitorPanel, status_line
 from server.contract import Building, Conflict, LoopNotRunning, Published, Sim
+from server.scene.bodies import ASSETS, DRONE_COLORS, load_obj
 
-ASSETS = web_assets_dir()
 FORCE_SCALE = 0.5  # m of arrow per N: the preset's 0.3-0.6 N read at a glance
 TRAIL_POINTS = 300
 TRAIL_EVERY_S = 0.1  # sim time between trail points
@@ -37,33 +36,10 @@ GUI_EVERY_S = 0.25  # status line, charts and control sync
 GUST_MS = 8.0
 GUST_S = (2.0, 0.5)  # duration, ramp
 TURBULENCE_W20_MAX = 23.0  # the handbook's severe W_20 [m/s] (light 7.7, moderate 15)
-DRONE_COLORS = ((230, 80, 60), (60, 170, 90), (70, 110, 230))
 TWIN_COLOR = (40, 190, 220)  # cyan: payload, trail, rotors and cables of the twin
 TWIN_HEX = "#1ab"
 TWIN_OPACITY = 0.4
 _UNSET = object()
-
-
-def load_obj(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Triangles of each object ('o') of a Wavefront OBJ: name -> (vertices (V, 3), faces (F, 3))."""
-    verts: list[list[float]] = []
-    faces: dict[str, list[list[int]]] = {}
-    current = "default"
-    for line in path.read_text().splitlines():
-        head, _, rest = line.partition(" ")
-        if head == "v":
-            verts.append([float(v) for v in rest.split()[:3]])
-        elif head == "o":
-            current = rest.strip()
-        elif head == "f":
-            faces.setdefault(current, []).append([int(i.split("/")[0]) - 1 for i in rest.split()[:3]])
-    v = np.asarray(verts, dtype=np.float32)
-    out = {}
-    for name, f in faces.items():
-        f = np.asarray(f, dtype=np.int64)
-        used = np.unique(f)  # keep each object's own vertices only
-        out[name] = (v[used], np.searchsorted(used, f).astype(np.uint32))
-    return out
 
 
 def reference_segments(trajectory: str, n: int = 400) -> np.ndarray:

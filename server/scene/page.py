@@ -3,8 +3,8 @@ scene serializer and played back by viser's own built client, both inlined in th
 recording as base64), so it opens from file:// with no server and no network.
 
 ``flight_page(sample_flight(traces, physical))`` builds the page, ``write_flight_html`` writes it
-(``slungsim simulate --html``), ``router(runner)`` serves the live run's last seconds as
-``GET /recording.html``.
+(``slungsim simulate --html``); ``server.http.routes.export`` serves the live run's last seconds
+as ``GET /recording.html``. It needs neither the live scene nor a runner.
 """
 
 from __future__ import annotations
@@ -13,29 +13,24 @@ import contextlib
 import html
 import io
 import math
-import threading
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 import viser
-from fastapi import APIRouter, HTTPException, Query
-from fastapi.responses import HTMLResponse
 
 from sim_core.dynamics import drone_positions
 from sim_core.params import PhysicalParams
 
-from server.camera import framing
-from server.contract import Sim
-from server.scene import ASSETS, DRONE_COLORS, load_obj
+from server.scene.camera import framing
+from server.scene.bodies import ASSETS, DRONE_COLORS, load_obj
 
 FPS = 25  # frames a second of the page: smooth to the eye at a quarter of the 100 Hz traces
 # A page records every frame through viser's scene API, ~1 ms of Python each: past this many the
 # frame rate drops, so a page builds in a few seconds whatever its length (a 460 s page at 25 fps
 # took 11 s on a 2-core EPYC: GET /recording.html answers within a client's 10 s)
 MAX_FRAMES = 2000  # 80 s at 25 fps
-LAST_S_RANGE = (1.0, 600.0)  # what GET /recording.html may ask for: up to the ring's 10 minutes
 TRAIL_S = 10.0  # payload trail behind the payload
 TRAIL_POINT_S = 0.1
 TRAIL_UPDATE_S = 0.5  # the trail is the page's largest message: redrawn twice a second
@@ -169,40 +164,3 @@ def _play(serializer, f: Flight, nodes: dict) -> None:
             pts = payload[max(0, k - point_every * trail_len) : k + 1 : point_every]
             if len(pts) > 1:
                 nodes["trail"].points = np.stack([pts[:-1], pts[1:]], 1)
-
-
-def router(runner: Sim) -> APIRouter:
-    """``GET /recording.html``: the page of the live run's last seconds."""
-    api = APIRouter()
-    busy = threading.Lock()  # one page at a time: each one costs the sim thread GIL time
-
-    @api.get(
-        "/recording.html",
-        response_class=HTMLResponse,
-        responses={
-            200: {"description": "a self-contained HTML page that plays the flight back", "content": {"text/html": {}}},
-            429: {"description": "another page is being built"},
-        },
-    )
-    def recording(
-        last_s: float = Query(60.0, ge=LAST_S_RANGE[0], le=LAST_S_RANGE[1], description="seconds of sim time, up to now"),
-    ) -> HTMLResponse:
-        """The last ``last_s`` seconds of the running flight (since its last reset, at most the
-        trace ring's 10 minutes) as a 3D page with a timeline; it needs no server to open."""
-        if not busy.acquire(blocking=False):
-            raise HTTPException(429, "another recording is being built; try again when it is done")
-        try:
-            p = runner.latest
-            tr = runner.traces(since=p.status.t - last_s, signals=["x", "x_ref", "attitude"])
-            if len(tr["t"]) == 0:  # nothing flown since the reset yet: the state as it stands
-                s = p.snapshot
-                tr = {"t": np.array([s["t"]]), "x": np.array([s["x"]]), "x_ref": np.array([s["x_ref"]]),
-                      "attitude": np.array([np.r_[np.ravel(s["quaternions"]), np.ravel(s["body_rates"])]])}
-            title = f"slungsim {p.status.trajectory}, t = {tr['t'][0]:.1f}-{tr['t'][-1]:.1f} s"
-            page = flight_page(sample_flight(tr, runner.plant), title=title)
-        finally:
-            busy.release()
-        name = f"slungsim_{p.status.trajectory}_{tr['t'][-1]:.0f}s.html"
-        return HTMLResponse(page, headers={"Content-Disposition": f'inline; filename="{name}"'})
-
-    return api

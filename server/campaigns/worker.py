@@ -1,4 +1,4 @@
-"""The process that flies one campaign for the service (started by ``server.campaign_jobs``).
+"""The process that flies one campaign for the service (started by ``server.campaigns.jobs``).
 
 It flies on one torch thread (and at the lower priority the service gives it as it starts), so
 that the service's real-time loop keeps its deadlines, and sends back counts only: ("running", None) once the document is accepted,

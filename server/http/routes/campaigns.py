@@ -1,4 +1,4 @@
-"""REST routes of the service's Monte-Carlo campaigns (``server.campaign_jobs`` runs them).
+"""REST routes of the service's Monte-Carlo campaigns (``server.campaigns.jobs`` runs them).
 
 POST /campaigns starts one (202, Location: /campaigns/{id}); GET /campaigns/{id} reports its
 state and progress, and its summary once done; GET /campaigns/{id}/results gives the
@@ -17,9 +17,9 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, Field, ValidationError
 
-from server.campaign_jobs import Busy, CampaignLimits, CampaignRequest, Campaigns, Job, JobState, Refused, parse_request
-from server.deps import read_capped
-from server.schemas import Error
+from server.campaigns.jobs import Busy, CampaignLimits, CampaignRequest, Campaigns, Job, JobState, Refused, parse_request
+from server.http.deps import read_capped
+from server.http.schemas import Error
 
 PARQUET = "application/vnd.apache.parquet"
 BODY_MAX_BYTES = 64 * 1024  # a document is a few hundred bytes; the arms are bounded

@@ -17,7 +17,7 @@ from viser import uplot
 from sim_core.assets import campaigns_dir
 from sim_core.campaign.results import HI, LO
 
-from server.campaign_jobs import LIMITS, Busy, CampaignRequest, Campaigns, Job
+from server.campaigns.jobs import LIMITS, Busy, CampaignRequest, Campaigns, Job
 
 EXAMPLE = campaigns_dir() / "figure8_ude.yaml"
 PANEL_SCENARIOS = (8, 4096, 256)  # min, max, initial

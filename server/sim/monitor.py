@@ -37,11 +37,10 @@ from sim_core.ccm.model import CCMModel
 from sim_core.ccm.monitor import certificate
 from sim_core.params import PhysicalParams, SimParams
 from sim_core.traces import Traces
-from server.contract import RATE_WINDOW_S, MonitorStatus
+from server.contract import EVALUATOR_NICE, RATE_WINDOW_S, MonitorStatus
 from server.priority import freeze_startup_objects
 
 RATE_HZ = 10.0
-EVALUATOR_NICE = 19  # the lowest priority: on a busy machine the steps come first, and skips are counted
 
 
 @dataclass(frozen=True)
@@ -134,7 +133,7 @@ class LiveMonitor:
         setup = json.dumps({"physical": self.params.physical.model_dump(), "f_b": c.f_b, "a": c.a})
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}  # the modules the service sees
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "server.monitor", str(theirs.fileno()), setup],
+            [sys.executable, "-m", "server.sim.monitor", str(theirs.fileno()), setup],
             pass_fds=(theirs.fileno(),),
             stdin=subprocess.DEVNULL,
             env=env,
@@ -261,7 +260,7 @@ class LiveMonitor:
 
 __all__ = ["LiveMonitor", "RATE_HZ", "Watched"]
 
-if __name__ == "__main__":  # the evaluator process: python -m server.monitor FD SETUP_JSON
+if __name__ == "__main__":  # the evaluator process: python -m server.sim.monitor FD SETUP_JSON
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C reaches the whole group: the service stops us
     _setup = json.loads(sys.argv[2])
     _evaluate(Connection(int(sys.argv[1])), _setup["physical"], _setup["f_b"], _setup["a"])

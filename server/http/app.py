@@ -26,14 +26,15 @@ from sim_core.params import error_line
 from sim_core.recording import to_npz
 from sim_core.traces import CERTIFICATE_SIGNALS, SIGNALS as STEP_SIGNALS
 
-from server import campaigns as campaign_routes
 from server import checkpoints as ckpt
-from server import export, scenarios
-from server.campaign_jobs import Campaigns
-from server.deps import read_capped
-from server.encode import TraceBodies
+from server import scenarios
+from server.http.routes import campaigns as campaign_routes
+from server.http.routes import export
+from server.campaigns.jobs import Campaigns
+from server.http.deps import read_capped
+from server.http.encode import TraceBodies
 from server.contract import Building, Conflict, LoopNotRunning, Published, RunStatus, Sim
-from server.schemas import (
+from server.http.schemas import (
     ActiveDisturbance,
     Attitudes,
     CheckpointEntry,
@@ -261,7 +262,7 @@ def create_app(runner: Sim, *, models_dir: Path, campaigns: Campaigns | None = N
         media = "text/csv" if format == "csv" else "application/json"
         chunks = bodies.csv(segments, names, SIGNALS) if format == "csv" else bodies.json(segments, names)
         # Pollers ask for a few new rows: encode inline. A long history streams from a worker
-        # thread in pieces (server.encode says why), so neither the event loop's other requests
+        # thread in pieces (server.http.encode says why), so neither the event loop's other requests
         # nor the sim thread wait for all of it.
         if sum(seg[-1] for seg in segments) <= _INLINE_ROWS:
             return Response(b"".join(chunks), media_type=media)

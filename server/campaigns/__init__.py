@@ -1,0 +1,1 @@
+"""Campaigns on the service: the jobs (HTTP process) and the worker (a process per campaign)."""

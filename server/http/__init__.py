@@ -1,0 +1,1 @@
+"""The HTTP process: the FastAPI app and its routes, and the client of the sim process."""
