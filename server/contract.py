@@ -18,6 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from sim_core.disturbance import Disturbance
 from sim_core.params import DisturbanceParams, PhysicalParams, PlantParams
+from sim_core.snapshot import Snapshot
 
 if TYPE_CHECKING:
     from sim_core.ccm.model import CCMModel
@@ -171,13 +172,13 @@ class Published:
     """One consistent view of the run: the loop's snapshot, the status and the disturbances."""
 
     version: int
-    snapshot: dict[str, Any]
+    snapshot: Snapshot
     status: RunStatus
     disturbances: tuple[tuple[int, Disturbance], ...]  # (API id, item) of the ones added while it flies
     base_disturbance: DisturbanceParams  # the preset's constant and noise
     run_id: int  # bumps on reset, so readers know the traces restarted
     twin: TwinInfo | None = None
-    twin_snapshot: dict[str, Any] | None = None
+    twin_snapshot: Snapshot | None = None
     twin_id: int = 0  # bumps on every fork, end and reset of a twin
 
 

@@ -23,6 +23,7 @@ from sim_core.controllers import CCMController, Controller
 from sim_core.disturbance import DisturbanceSet
 from sim_core.params import PlantParams, SimParams
 from sim_core.reference import ReferenceMode, ReferenceStream
+from sim_core.snapshot import Snapshot, StepForces
 from sim_core.state import N_STATE
 from sim_core.step import Body, Flown, Stepper, StepOut, body
 
@@ -257,29 +258,16 @@ class ClosedLoop:
         s.t = s.i * self.params.dt
         self.disturbances.prune(s.t)
 
-    def snapshot(self, b: int = 0) -> dict:
+    def snapshot(self, b: int = 0) -> Snapshot:
         """Plain-number view of scenario b for displays: the current state, and the forces of the
         last step. Geometry comes from ``dynamics`` so no caller re-derives it."""
         s, P = self.state, self.plant
         x = s.x[b : b + 1]
         x_ref, _ = self.reference.at(s.i)
         rec = getattr(self, "last_record", None)
-        out = {
-            "t": s.t,
-            "step": s.i,
-            "x": x[0].tolist(),
-            "x_ref": x_ref.tolist(),
-            "payload_pos": x[0, :3].tolist(),
-            "payload_ref": x_ref[:3].tolist(),
-            "drone_pos": dynamics.drone_positions(x, P)[0].tolist() if bool(s.alive[b]) else None,
-            "quaternions": s.q[b].tolist(),
-            "body_rates": s.w[b].tolist(),
-            "ude_enabled": self.ude_enabled,
-            "alive": bool(s.alive[b]),
-            "reason": s.reason[b],
-        }
+        last = None
         if rec is not None:
-            out.update(
+            last = StepForces(
                 zeta_cmd=rec.zeta_cmd[b].tolist(),
                 zeta_applied=rec.zeta_applied[b].tolist(),
                 delta=rec.delta[b].tolist(),
@@ -289,7 +277,21 @@ class ClosedLoop:
                 ude_perp_err=rec.ude_perp_err[b].tolist(),
                 payload_error=(rec.x[b, :3] - rec.x_ref[b, :3]).tolist(),
             )
-        return out
+        return Snapshot(
+            t=s.t,
+            step=s.i,
+            x=x[0].tolist(),
+            x_ref=x_ref.tolist(),
+            payload_pos=x[0, :3].tolist(),
+            payload_ref=x_ref[:3].tolist(),
+            drone_pos=dynamics.drone_positions(x, P)[0].tolist() if bool(s.alive[b]) else None,
+            quaternions=s.q[b].tolist(),
+            body_rates=s.w[b].tolist(),
+            ude_enabled=self.ude_enabled,
+            alive=bool(s.alive[b]),
+            reason=s.reason[b],
+            last=last,
+        )
 
     # ----- headless runs -----
 

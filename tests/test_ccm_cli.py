@@ -47,7 +47,9 @@ def _one_line_error(capsys) -> str:
 
 @pytest.mark.slow
 def test_train_one_epoch_writes_checkpoint_and_card(tmp_path, capsys):
-    cfg = _write(tmp_path / "tiny.json", TINY)
+    # eager: what is written does not depend on how the loss was computed, and the compiled loss
+    # (a two-minute build cold) is checked against the eager one in test_ccm_jacobians
+    cfg = _write(tmp_path / "tiny.json", {**TINY, "compile": False})
     out = tmp_path / "new" / "models" / "tiny.pt"  # train creates the folder, as simulate --out does
     assert cli.main(["train", "--config", str(cfg), "--out", str(out), "--quiet", "--seed", "3"]) == 0
     assert "wrote" in capsys.readouterr().out
@@ -152,7 +154,7 @@ def test_nan_loss_stops_with_the_epoch_and_writes_no_model(tmp_path, capsys, mon
         return loss * float("nan"), parts, active
 
     monkeypatch.setattr(train_mod, "batch_loss", nan_loss)
-    # eager: the check reads the loss's value, however it was computed (the compiled loss is the slow tier's)
+    # eager: the check reads the loss's value, however it was computed (test_ccm_jacobians checks the compiled loss)
     cfg = _write(tmp_path / "tiny.json", {**TINY, "compile": False})
     out = tmp_path / "m.pt"
     assert cli.main(["train", "--config", str(cfg), "--out", str(out), "--quiet"]) != 0

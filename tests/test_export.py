@@ -184,7 +184,7 @@ def test_before_the_first_step_the_page_shows_the_state_as_it_stands(idle):
     assert r.status_code == 200, r.text[:300]
     rec = recording(r.text)
     assert rec["durationSeconds"] == 0.0  # one frame
-    drones = drone_positions(torch.as_tensor([runner.latest.snapshot["x"]]), PHYSICAL).numpy()[0]
+    drones = drone_positions(torch.as_tensor([runner.latest.snapshot.x]), PHYSICAL).numpy()[0]
     np.testing.assert_allclose(positions(rec, "/drones/d1", 1)[0], drones[0], atol=1e-6)
 
 

@@ -1,8 +1,11 @@
-"""The simulation core stands alone: nothing in sim_core/ imports server/ or the CLI package."""
+"""The layers stand apart: nothing in sim_core/ imports server/ or the CLI package, and the
+service's HTTP process loads nothing of the sim process."""
 
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 
 from support import REPO
 
@@ -34,3 +37,12 @@ def test_sim_core_imports_neither_server_nor_the_cli():
         if (found := imported_modules(path.read_text()) & {"server", "slungsim"})
     }
     assert not offenders, f"sim_core must not depend on the layers above it: {offenders}"
+
+
+def test_the_http_process_loads_no_module_of_the_sim_process():
+    """server/sim/ runs in the sim process: the service's own process (the routes, the scene, the
+    client) works through server.contract and never imports it (it would load the loop's stack)."""
+    code = "import sys, server.app, server.cli; print(' '.join(sorted(m for m in sys.modules if m.startswith('server.'))))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True).stdout.split()
+    assert "server.http.app" in out and "server.scene.live" in out  # the check sees what loaded
+    assert [m for m in out if m == "server.sim" or m.startswith("server.sim.")] == []

@@ -262,21 +262,18 @@ def test_the_schema_says_exactly_one_kind(api):
 
 def test_a_step_that_went_nan_reports_no_forces(svc):
     """A failed step's forces are NaN; /state reports null forces, never null numbers."""
-    from server.http.app import state_response
+    from server.http.views import state_response
 
     p = svc.runner.latest
-    nan_snapshot = {
-        **p.snapshot,
-        **{k: (np.full(np.shape(v), np.nan).tolist() if k != "ude_T_err" else math.nan) for k, v in _forces(p).items()},
+    assert p.snapshot.last is not None, "the run has flown no step"
+    nan = {
+        k: (np.full(np.shape(v), np.nan).tolist() if k != "ude_T_err" else math.nan)
+        for k, v in dataclasses.asdict(p.snapshot.last).items()
     }
+    nan_snapshot = dataclasses.replace(p.snapshot, last=dataclasses.replace(p.snapshot.last, **nan))
     out = state_response(dataclasses.replace(p, snapshot=nan_snapshot))
     assert out.forces is None and out.errors is None
     assert "null" not in out.model_dump_json(include={"x", "x_ref", "t", "attitudes"})
-
-
-def _forces(p) -> dict:
-    keys = ("zeta_cmd", "zeta_applied", "delta", "ude_T_hat", "ude_perp_hat", "ude_T_err", "ude_perp_err", "payload_error")
-    return {k: p.snapshot.get(k, [0.0] * 3 if k != "ude_T_err" else 0.0) for k in keys}
 
 
 # ----- run control -----
@@ -302,6 +299,7 @@ def test_step_flies_a_paused_run_as_it_would_have_flown(fresh):
     """POST /step on a paused run: the steps it flies are the run's own (seeded noise and all),
     bit for bit those of the same run flown straight, and the run stays paused."""
     assert fresh.post("/step").status_code == 409  # flying
+    assert fresh.post("/step", json={"steps": 2.0}).status_code == 409  # 2.0 is an integer to JSON Schema
     fresh.post("/speed", json={"speed": 10.0}).raise_for_status()
     straight = wait_sim(fresh, 1.5)["step"]
     fresh.post("/reset", json={"trajectory": "figure8", "seed": 0}).raise_for_status()

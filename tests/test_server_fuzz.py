@@ -28,7 +28,8 @@ SCHEMATHESIS = Path(sys.executable).parent / "schemathesis"
 MAX_EXAMPLES = 15
 
 
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("server_fuzz")]  # its service starts once, on one worker
+# the shipped compiled step, built cold once on one worker: the others after it load it from the compile cache
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("compiled_shipped")]
 
 
 @pytest.fixture(scope="module")

@@ -52,8 +52,8 @@ def test_snapshots_are_never_half_updated(runner):
     seen = 0
     while time.monotonic() < end:
         p = runner.latest
-        assert p.snapshot["step"] == p.status.step and p.snapshot["t"] == p.status.t
-        assert p.snapshot["ude_enabled"] == p.status.ude_enabled
+        assert p.snapshot.step == p.status.step and p.snapshot.t == p.status.t
+        assert p.snapshot.ude_enabled == p.status.ude_enabled
         seen += 1
         time.sleep(0.0005)  # a reader spinning flat out would starve the sim thread of the GIL
     assert seen > 100 and runner.latest.status.step > 20

@@ -146,6 +146,7 @@ def test_slungsim_replay_of_the_download_compares_itself(fresh, runner, models, 
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("compiled_shipped")  # the shipped compiled step: built once, on one worker
 def test_a_compiled_live_run_replays_compiled_bit_for_bit(models, tmp_path):
     """The service's default step: the recording says so, and the replay flies it too."""
     model, info = ckpt.load_named(models, ckpt.DEFAULT_NAME)

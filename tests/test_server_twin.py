@@ -148,6 +148,7 @@ def run_to(api, t: float) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("compiled_shipped")  # the shipped compiled step: built once, on one worker
 def test_unchanged_twin_stays_bitwise_equal_for_60_s(fast):
     fast.post("/reset", json={"trajectory": "figure8", "seed": 0}).raise_for_status()
     fast.post("/ude/toggle", json={"enabled": True}).raise_for_status()
@@ -173,6 +174,7 @@ def test_unchanged_twin_stays_bitwise_equal_for_60_s(fast):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("compiled_shipped")
 def test_paper_effect_live_ude_off_twin_drifts(fast):
     """The paper preset's figure-8 under its constant disturbance, the shipped default controller:
     the UDE holds the payload on the path, a twin forked with it off drifts away. (With the

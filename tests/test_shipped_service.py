@@ -24,7 +24,8 @@ from server.http.client import RemoteRunner
 from server.testing import is_our_child, models_copy, wait_until
 from support import shipped_service
 
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("shipped_service")]
+# the shipped compiled step, built cold once on one worker: the others after it load it from the compile cache
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("compiled_shipped")]
 
 FIFO_ALLOWED = hasattr(os, "sched_setscheduler") and os.geteuid() == 0 and (os.cpu_count() or 1) >= priority.MIN_CPUS
 HEAVY = {"physical": {"m_p": 1.69}}  # heavy_payload.yaml's plant: 30 % over the model's 1.3 kg

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, field_validator, model_validator
 from pydantic.json_schema import SkipJsonSchema
 
 from sim_core.disturbance import (
@@ -209,8 +209,15 @@ class SpeedRequest(_Request):
     speed: float = Field(description="sim seconds per wall second", ge=SPEED_RANGE[0], le=SPEED_RANGE[1])
 
 
+def _integral(v: Any) -> Any:
+    """39.0 is the integer 39 to JSON Schema; pydantic's strict int would refuse it."""
+    return int(v) if isinstance(v, float) and v.is_integer() else v
+
+
 class StepRequest(_Request):
-    steps: int = Field(1, description="steps of dt to fly (at 100 Hz: 10 ms each)", ge=STEP_RANGE[0], le=STEP_RANGE[1])
+    steps: Annotated[int, BeforeValidator(_integral)] = Field(
+        1, description="steps of dt to fly (at 100 Hz: 10 ms each)", ge=STEP_RANGE[0], le=STEP_RANGE[1]
+    )
 
 
 class PhysicalRequest(_Arrays, PhysicalOverrides):

@@ -12,6 +12,8 @@ import time
 import numpy as np
 import viser
 
+from sim_core.snapshot import Snapshot
+
 FOV_RAD = 75.0 * math.pi / 180.0  # viser's default vertical field of view
 # From the -y side, behind and above: the figure-8 is wider in x, so looking along +y shows all
 # of it, and from above the drones over the payload stay apart on the screen.
@@ -52,11 +54,11 @@ def framing(
     return look_at + VIEW_DIRECTION * distance, look_at
 
 
-def bodies(snapshot: dict) -> np.ndarray:
+def bodies(snapshot: Snapshot) -> np.ndarray:
     """The payload and, while the run is in its domain, the drones of a snapshot: (K, 3)."""
-    pts = [np.asarray(snapshot["payload_pos"], dtype=np.float64)[None]]
-    if snapshot.get("drone_pos") is not None:
-        pts.append(np.asarray(snapshot["drone_pos"], dtype=np.float64))
+    pts = [np.asarray(snapshot.payload_pos, dtype=np.float64)[None]]
+    if snapshot.drone_pos is not None:
+        pts.append(np.asarray(snapshot.drone_pos, dtype=np.float64))
     return np.concatenate(pts, 0)
 
 
@@ -80,7 +82,7 @@ class CameraControl:
         self._framed_at = -math.inf
         self._look_at: np.ndarray | None = None  # what the initial camera was last set to
 
-    def update(self, snapshot: dict) -> None:
+    def update(self, snapshot: Snapshot) -> None:
         """After a scene update drawn from ``snapshot`` (the runner's published one)."""
         now = time.monotonic()
         if now - self._framed_at >= self.REFRAME_S:
@@ -90,7 +92,7 @@ class CameraControl:
             if self._look_at is None or not np.allclose(look_at, self._look_at, atol=0.01):  # hover: once
                 self.server.initial_camera.position = position
                 self.server.initial_camera.look_at = self._look_at = look_at
-        payload = np.asarray(snapshot["payload_pos"], dtype=np.float64)
+        payload = np.asarray(snapshot.payload_pos, dtype=np.float64)
         if self.follow.value and np.isfinite(payload).all():
             self._follow(payload)
 

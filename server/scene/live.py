@@ -17,6 +17,7 @@ from viser import uplot
 from sim_core.ccm.checkpoint import CheckpointError
 from sim_core.disturbance import DrydenTurbulence, WindDisturbance
 from sim_core.reference import OMEGA, TRAJECTORIES, payload_path
+from sim_core.snapshot import StepForces
 
 from server import checkpoints as ckpt
 from server import scenarios
@@ -146,7 +147,7 @@ class Scene:
 
     def _draw(self, p: Published) -> None:
         s = p.snapshot
-        payload = np.asarray(s["payload_pos"])
+        payload = np.asarray(s.payload_pos)
         if p.status.trajectory != self._trajectory:
             self._trajectory = p.status.trajectory
             self.ref_path.points = reference_segments(self._trajectory)
@@ -154,22 +155,22 @@ class Scene:
         trail_colors = self.monitor_panel.trail_colors(p, len(self._trail)) if trail_grew else None
         with self.server.atomic():  # a browser never sees drones moved but cables not
             self.payload.position = payload
-            self.ref_point.position = np.asarray(s["payload_ref"])
-            if s["drone_pos"] is not None:
-                drones = np.asarray(s["drone_pos"])
-                for frame, pos, q in zip(self.drones, drones, s["quaternions"]):
+            self.ref_point.position = np.asarray(s.payload_ref)
+            if s.drone_pos is not None:
+                drones = np.asarray(s.drone_pos)
+                for frame, pos, q in zip(self.drones, drones, s.quaternions):
                     frame.position, frame.wxyz = pos, np.asarray(q)
                 self.cables.points = np.stack([np.repeat(payload[None], 3, 0), drones], 1)
-                if "delta" in s:
-                    self._draw_forces(s, payload, drones)
+                if s.last is not None:
+                    self._draw_forces(s.last, payload, drones)
             if trail_grew and len(self._trail) > 1:
                 pts = np.asarray(self._trail)
                 self.trail.points = np.stack([pts[:-1], pts[1:]], 1)
                 if trail_colors is not None:  # by the certificate's margin
                     self.trail.colors = trail_colors
-            if self.domain_label.visible == s["alive"]:  # only on change: it rarely does
-                self.domain_label.text = f"left the domain: {s['reason']}" if not s["alive"] else ""
-                self.domain_label.visible = not s["alive"]
+            if self.domain_label.visible == s.alive:  # only on change: it rarely does
+                self.domain_label.text = f"left the domain: {s.reason}" if not s.alive else ""
+                self.domain_label.visible = not s.alive
             self._draw_twin(p)
         self.camera.update(s)
         self._drawn_version = p.version
@@ -182,11 +183,11 @@ class Scene:
             self.twin_root.visible = self._twin_shown
         if s is None:
             return
-        payload = np.asarray(s["payload_pos"])
+        payload = np.asarray(s.payload_pos)
         self.twin_payload.position = payload
-        if s["drone_pos"] is not None:
-            drones = np.asarray(s["drone_pos"])
-            for frame, pos, q in zip(self.twin_drones, drones, s["quaternions"]):
+        if s.drone_pos is not None:
+            drones = np.asarray(s.drone_pos)
+            for frame, pos, q in zip(self.twin_drones, drones, s.quaternions):
                 frame.position, frame.wxyz = pos, np.asarray(q)
             self.twin_cables.points = np.stack([np.repeat(payload[None], 3, 0), drones], 1)
         key = (p.run_id, p.twin_id)
@@ -200,10 +201,10 @@ class Scene:
                 pts = np.asarray(self._twin_trail)
                 self.twin_trail.points = np.stack([pts[:-1], pts[1:]], 1)
 
-    def _draw_forces(self, s: dict, payload: np.ndarray, drones: np.ndarray) -> None:
+    def _draw_forces(self, f: StepForces, payload: np.ndarray, drones: np.ndarray) -> None:
         bodies = np.concatenate([payload[None], drones], 0)  # (4, 3)
-        delta = np.asarray(s["delta"]).reshape(4, 3)
-        est = np.concatenate([np.asarray(s["ude_T_hat"])[None], np.asarray(s["ude_perp_hat"])], 0)
+        delta = np.asarray(f.delta).reshape(4, 3)
+        est = np.concatenate([np.asarray(f.ude_T_hat)[None], np.asarray(f.ude_perp_hat)], 0)
         self.dist_arrows.points = np.stack([bodies, bodies + FORCE_SCALE * delta], 1)
         self.ude_arrows.points = np.stack([bodies, bodies + FORCE_SCALE * est], 1)
 

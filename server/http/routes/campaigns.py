@@ -18,7 +18,7 @@ from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, Field, ValidationError
 
 from server.campaigns.jobs import Busy, CampaignLimits, CampaignRequest, Campaigns, Job, JobState, Refused, parse_request
-from server.http.deps import read_capped
+from server.http.deps import CampaignsDep, read_capped, validation_errors
 from server.http.schemas import Error
 
 PARQUET = "application/vnd.apache.parquet"
@@ -103,84 +103,84 @@ _RESULTS = {
 }
 
 
-def router(campaigns: Campaigns) -> APIRouter:
-    """The campaign routes over ``campaigns``."""
-    r = APIRouter(tags=["campaigns"])
+router = APIRouter(tags=["campaigns"])
 
-    def find(job_id: str) -> Job:
-        try:
-            return campaigns.get(job_id)
-        except KeyError:
-            raise HTTPException(404, f"no campaign {job_id!r}") from None
 
-    @r.post(
-        "/campaigns",
-        status_code=202,
-        response_model=CampaignStatus,
-        openapi_extra={"requestBody": _BODY},
-        responses={
-            202: {"description": "accepted: it flies in a worker process", "headers": {"Location": {"description": "/campaigns/{id}", "schema": {"type": "string"}}}},
-            409: {"model": Error, "description": "another campaign is queued or running"},
-            413: {"model": Error, "description": f"a body over {BODY_MAX_BYTES} bytes"},
-            415: {"model": Error, "description": "not application/json"},
-            422: {"description": "a field out of bounds or unknown, a checkpoint not in the models folder", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/HTTPValidationError"}}}},
-        },
-    )
-    async def start(request: Request, response: Response) -> CampaignStatus:
-        """Fly a campaign document (as `slungsim campaign` reads, within the service's bounds:
-        see GET /campaigns) in a worker process at a low priority; one at a time."""
+def _find(campaigns: Campaigns, job_id: str) -> Job:
+    try:
+        return campaigns.get(job_id)
+    except KeyError:
+        raise HTTPException(404, f"no campaign {job_id!r}") from None
 
-        if request.headers.get("content-type", "").split(";")[0].strip().lower() != "application/json":
-            raise HTTPException(415, "send the campaign document as application/json")
-        body = await read_capped(request, BODY_MAX_BYTES)
-        try:
-            c = parse_request(body)
-        except ValidationError as e:
-            errors = e.errors(include_url=False, include_context=False, include_input=False)
-            raise RequestValidationError([{**err, "loc": ("body", *err["loc"])} for err in errors]) from None
-        try:
-            job = await run_in_threadpool(campaigns.submit, c)  # starts a process: off the event loop
-        except Refused as e:
-            raise RequestValidationError([{"type": "value_error", "loc": ("body", *e.loc), "msg": str(e)}]) from None
-        except Busy as e:
-            raise HTTPException(409, str(e)) from None
-        response.headers["Location"] = f"/campaigns/{job.id}"
-        return status(job)
 
-    @r.get("/campaigns", response_model=CampaignList)
-    def list_campaigns() -> CampaignList:
-        return CampaignList(campaigns=[status(j, summary=False) for j in campaigns.jobs()], limits=campaigns.limits)
+@router.post(
+    "/campaigns",
+    status_code=202,
+    response_model=CampaignStatus,
+    openapi_extra={"requestBody": _BODY},
+    responses={
+        202: {"description": "accepted: it flies in a worker process", "headers": {"Location": {"description": "/campaigns/{id}", "schema": {"type": "string"}}}},
+        409: {"model": Error, "description": "another campaign is queued or running"},
+        413: {"model": Error, "description": f"a body over {BODY_MAX_BYTES} bytes"},
+        415: {"model": Error, "description": "not application/json"},
+        422: {"description": "a field out of bounds or unknown, a checkpoint not in the models folder", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/HTTPValidationError"}}}},
+    },
+)
+async def start(campaigns: CampaignsDep, request: Request, response: Response) -> CampaignStatus:
+    """Fly a campaign document (as `slungsim campaign` reads, within the service's bounds:
+    see GET /campaigns) in a worker process at a low priority; one at a time."""
+    if request.headers.get("content-type", "").split(";")[0].strip().lower() != "application/json":
+        raise HTTPException(415, "send the campaign document as application/json")
+    body = await read_capped(request, BODY_MAX_BYTES)
+    try:
+        c = parse_request(body)
+    except ValidationError as e:
+        raise RequestValidationError([{**err, "loc": ("body", *err["loc"])} for err in validation_errors(e)]) from None
+    try:
+        job = await run_in_threadpool(campaigns.submit, c)  # starts a process: off the event loop
+    except Refused as e:
+        raise RequestValidationError([{"type": "value_error", "loc": ("body", *e.loc), "msg": str(e)}]) from None
+    except Busy as e:
+        raise HTTPException(409, str(e)) from None
+    response.headers["Location"] = f"/campaigns/{job.id}"
+    return status(job)
 
-    @r.get("/campaigns/{job_id}", response_model=CampaignStatus, responses={404: _UNKNOWN})
-    def get_campaign(job_id: str = _ID) -> CampaignStatus:
-        return status(find(job_id))
 
-    @r.get("/campaigns/{job_id}/results", responses=_RESULTS)
-    def results(job_id: str = _ID, format: Literal["parquet", "json"] = Query("parquet")) -> Response:
-        """The per-scenario table of a done campaign; JSON: an array of rows, null for NaN."""
-        job = find(job_id)
-        if job.state != "done":
-            why = f": {job.error}" if job.error else ""
-            raise HTTPException(409, f"campaign {job_id} is {job.state}{why}; its table comes once it is done")
-        try:  # opened here: a DELETE meanwhile removes the name, not what is being sent
-            f = open(job.table_path(), "rb")
-        except FileNotFoundError:
-            raise HTTPException(404, f"no campaign {job_id!r}") from None
-        if format == "json":
-            return StreamingResponse(json_rows(f), media_type="application/json")
-        headers = {"Content-Disposition": f'attachment; filename="campaign-{job_id}.parquet"'}
-        return StreamingResponse(file_chunks(f), media_type=PARQUET, headers=headers)
+@router.get("/campaigns", response_model=CampaignList)
+def list_campaigns(campaigns: CampaignsDep) -> CampaignList:
+    return CampaignList(campaigns=[status(j, summary=False) for j in campaigns.jobs()], limits=campaigns.limits)
 
-    @r.delete("/campaigns/{job_id}", response_model=CampaignStatus, responses={404: _UNKNOWN})
-    def delete_campaign(job_id: str = _ID) -> CampaignStatus:
-        """Cancel it if it flies (its worker is stopped) and forget it; its files are removed."""
-        try:
-            job = campaigns.delete(job_id)
-        except KeyError:
-            raise HTTPException(404, f"no campaign {job_id!r}") from None
-        return status(job, summary=False)
 
-    return r
+@router.get("/campaigns/{job_id}", response_model=CampaignStatus, responses={404: _UNKNOWN})
+def get_campaign(campaigns: CampaignsDep, job_id: str = _ID) -> CampaignStatus:
+    return status(_find(campaigns, job_id))
+
+
+@router.get("/campaigns/{job_id}/results", responses=_RESULTS)
+def results(campaigns: CampaignsDep, job_id: str = _ID, format: Literal["parquet", "json"] = Query("parquet")) -> Response:
+    """The per-scenario table of a done campaign; JSON: an array of rows, null for NaN."""
+    job = _find(campaigns, job_id)
+    if job.state != "done":
+        why = f": {job.error}" if job.error else ""
+        raise HTTPException(409, f"campaign {job_id} is {job.state}{why}; its table comes once it is done")
+    try:  # opened here: a DELETE meanwhile removes the name, not what is being sent
+        f = open(job.table_path(), "rb")
+    except FileNotFoundError:
+        raise HTTPException(404, f"no campaign {job_id!r}") from None
+    if format == "json":
+        return StreamingResponse(json_rows(f), media_type="application/json")
+    headers = {"Content-Disposition": f'attachment; filename="campaign-{job_id}.parquet"'}
+    return StreamingResponse(file_chunks(f), media_type=PARQUET, headers=headers)
+
+
+@router.delete("/campaigns/{job_id}", response_model=CampaignStatus, responses={404: _UNKNOWN})
+def delete_campaign(campaigns: CampaignsDep, job_id: str = _ID) -> CampaignStatus:
+    """Cancel it if it flies (its worker is stopped) and forget it; its files are removed."""
+    try:
+        job = campaigns.delete(job_id)
+    except KeyError:
+        raise HTTPException(404, f"no campaign {job_id!r}") from None
+    return status(job, summary=False)
 
 
 def file_chunks(f: BinaryIO) -> Iterator[bytes]:
