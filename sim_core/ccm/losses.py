@@ -14,6 +14,8 @@ the hinge scale-free (and shifting lam a pure shift).
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass
 from typing import Literal
 
@@ -164,7 +166,16 @@ def _model_terms(
 # 0.048 s eager; the machine's drift moves both), the C++ wrapper included. Shapes are automatic-dynamic: the first
 # batch size gets a static graph, the varying active subsets of ``batch_loss`` one dynamic graph.
 # It returns tensors only: a ``.item()`` inside would be a graph break (and a dynamo warning).
-model_terms_compiled = torch.compile(_model_terms, options={"cpp_wrapper": True})
+# Made at the first call: torch.compile imports dynamo and inductor (~2 s), which every process
+# that imports this module (the CLI, the certificate monitor) would otherwise pay.
+@functools.cache
+def _compiled_terms():
+    return torch.compile(_model_terms, options={"cpp_wrapper": True})
+
+
+def model_terms_compiled(*args, **kwargs) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """``_model_terms`` through torch.compile."""
+    return _compiled_terms()(*args, **kwargs)
 
 
 def model_loss(
