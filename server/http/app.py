@@ -19,7 +19,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
 from server.campaigns.jobs import Campaigns
-from server.contract import Sim
+from server.contract import Conflict, LoopNotRunning, Sim
 from server.http.deps import BAD_BODY, NOT_RUNNING
 from server.http.encode import TraceBodies
 from server.http.routes import campaigns as campaign_routes
@@ -48,6 +48,14 @@ def create_app(sim: Sim, *, models_dir: Path, campaigns: Campaigns | None = None
         # FastAPI's own handler echoes the input, which fails on NaN/inf (no such thing in JSON).
         errors = [_friendly(e) for e in jsonable_encoder(exc.errors())]
         return JSONResponse({"detail": _finite(errors)}, status_code=422)
+
+    @app.exception_handler(Conflict)
+    async def conflict(_request: Request, exc: Conflict) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=409)
+
+    @app.exception_handler(LoopNotRunning)
+    async def not_running(_request: Request, exc: LoopNotRunning) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=503)
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> Response:

@@ -10,6 +10,7 @@ compiled loop stepping in a process of its own missed none (docs/benchmarks.md).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import os
 import pickle
@@ -54,6 +55,9 @@ class RemoteRunner:
         self._threads: list[threading.Thread] = []
         self._gone: str | None = "the sim process is not started"
         self._error: str | None = None
+        for c in COMMANDS.values():  # every other command is _rpc under its name, no frame between
+            if not (c.attribute or c.checkpoint):
+                setattr(self, c.name, functools.partial(self._rpc, c.name, timeout=c.timeout_s))
 
     # ----- lifecycle -----
 
@@ -137,13 +141,6 @@ class RemoteRunner:
         raise TypeError("the runner steps in the sim process: call() takes no function across it")
 
     # ----- commands: each of COMMANDS is a method of this class (below), sent by _rpc -----
-
-    def _command(self, c: Command, *args, **kwargs) -> Any:
-        """Run the command ``c`` in the sim process, its N-CCM sent as checkpoint bytes."""
-        if c.checkpoint:
-            args = tuple(_as_bytes(a) for a in args)
-            kwargs = {k: _as_bytes(v) for k, v in kwargs.items()}
-        return self._rpc(c.name, *args, timeout=c.timeout_s, **kwargs)
 
     def recording(self):
         """As ``Runner.recording``: the record from the sim process, the rows from the copy."""
@@ -232,12 +229,13 @@ def _as_bytes(v: Any) -> Any:
 
 
 def _sent(c: Command):
-    """RemoteRunner's method (or property) for the command ``c``."""
+    """RemoteRunner's property for the command ``c``, or its method for a command that carries an
+    N-CCM (sent as checkpoint bytes)."""
     if c.attribute:
-        return property(lambda self: self._command(c), doc=f"As ``Runner.{c.name}``, read in the sim process.")
-
+        return property(lambda self: self._rpc(c.name, timeout=c.timeout_s), doc=f"As ``Runner.{c.name}``, read in the sim process.")
     def send(self: RemoteRunner, *args, **kwargs):
-        return self._command(c, *args, **kwargs)
+        args = tuple(_as_bytes(a) for a in args)
+        return self._rpc(c.name, *args, timeout=c.timeout_s, **{k: _as_bytes(v) for k, v in kwargs.items()})
 
     send.__name__ = send.__qualname__ = c.name
     send.__doc__ = f"As ``Runner.{c.name}``, run in the sim process."
@@ -245,7 +243,8 @@ def _sent(c: Command):
 
 
 for _c in COMMANDS.values():
-    setattr(RemoteRunner, _c.name, _sent(_c))
+    if _c.attribute or _c.checkpoint:  # the others: _rpc bound to their name (RemoteRunner.__init__)
+        setattr(RemoteRunner, _c.name, _sent(_c))
 
 
 def _stopped(p: Published) -> Published:

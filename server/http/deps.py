@@ -15,7 +15,7 @@ from sim_core.ccm.checkpoint import CheckpointError
 from server import checkpoints as ckpt
 from server import scenarios
 from server.campaigns.jobs import Campaigns
-from server.contract import Conflict, LoopNotRunning, Sim
+from server.contract import Sim
 from server.http.encode import TraceBodies
 from server.http.schemas import Error
 
@@ -58,14 +58,10 @@ BUILDING = (
 
 
 def command(fn: Callable[..., T], *args: Any, loc: tuple[str, ...] = ("body",), **kwargs: Any) -> T:
-    """Run a command of the loop, turning its refusals into 4xx/503 (a ValueError: the request's
-    content at loc, 422 like any other invalid body)."""
+    """Run a command of the loop whose ValueError names the request's content at loc: 422, like
+    any other invalid body. (Conflict and LoopNotRunning are the app's handlers': 409 and 503.)"""
     try:
         return fn(*args, **kwargs)
-    except Conflict as e:
-        raise HTTPException(409, str(e)) from None
-    except LoopNotRunning as e:
-        raise HTTPException(503, str(e)) from None
     except ValueError as e:
         raise RequestValidationError([{"type": "value_error", "loc": loc, "msg": str(e)}]) from None
 

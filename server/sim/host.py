@@ -41,7 +41,7 @@ from server import checkpoints as ckpt
 from server.sim.plan import plan
 from server.sim.monitor import LiveMonitor, Watched
 from server.priority import ask_realtime, freeze_startup_objects
-from server.contract import COMMANDS, EVALUATOR_NICE, CheckpointBytes, HostSetup
+from server.contract import COMMANDS, EVALUATOR_NICE, CheckpointBytes, Command, HostSetup
 from server.rings import Cursor, ring_update
 from server.sim.runner import Runner
 
@@ -165,35 +165,39 @@ class _Models:
 _REPLIES: dict[str, Callable[[Any], Any]] = {"record": lambda out: (out[0], id(out[1]))}
 
 
-def _dispatch(runner: Runner, models: _Models, name: str, args: tuple, kwargs: dict):
-    """Run the command ``name`` of COMMANDS on the runner, its checkpoint bytes loaded."""
-    c = COMMANDS.get(name)
-    if c is None:
-        raise AttributeError(f"the sim process has no command {name!r}")
-    if c.attribute:
-        return getattr(runner, name)
-    if c.checkpoint:
-        loaded = {}
+def _with_models(c: Command, models: _Models, args: tuple, kwargs: dict) -> tuple[tuple, dict]:
+    """The arguments of a checkpoint command with its checkpoint bytes loaded (and the monitor's
+    copy of the model as ``watched=`` where the command takes one)."""
+    loaded = {}
 
-        def model(v):
-            if not isinstance(v, CheckpointBytes):
-                return v
-            loaded["model"], loaded["watched"] = models.get(v.data)
-            return loaded["model"]
+    def model(v):
+        if not isinstance(v, CheckpointBytes):
+            return v
+        loaded["model"], loaded["watched"] = models.get(v.data)
+        return loaded["model"]
 
-        args, kwargs = tuple(map(model, args)), {k: model(v) for k, v in kwargs.items()}
-        if c.watched and loaded:
-            kwargs["watched"] = loaded["watched"]
-    out = getattr(runner, name)(*args, **kwargs)
-    return _REPLIES.get(name, lambda o: o)(out)
+    args, kwargs = tuple(map(model, args)), {k: model(v) for k, v in kwargs.items()}
+    if c.watched and loaded:
+        kwargs["watched"] = loaded["watched"]
+    return args, kwargs
 
 
 def _answer(
     cmd: Connection, lock: threading.Lock, runner: Runner, models: _Models, req: tuple, now: threading.Event
 ) -> None:
+    """Run the command ``req`` names (a row of COMMANDS) on the runner and send its answer."""
     rid, name, args, kwargs = req
     try:
-        reply = (rid, True, _dispatch(runner, models, name, args, kwargs))
+        c = COMMANDS.get(name)
+        if c is None:
+            raise AttributeError(f"the sim process has no command {name!r}")
+        if c.attribute:
+            out = getattr(runner, name)
+        else:
+            if c.checkpoint:
+                args, kwargs = _with_models(c, models, args, kwargs)
+            out = getattr(runner, name)(*args, **kwargs)
+        reply = (rid, True, _REPLIES[name](out) if name in _REPLIES else out)
     except Exception as e:  # noqa: BLE001 - the caller gets it, as in its own thread
         reply = (rid, False, e)
     reply = (*reply, runner.latest.version)

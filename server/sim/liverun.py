@@ -180,9 +180,7 @@ class LiveRun:
             self._names.pop(api, None)
         what = apply_event(loop, event, self.ctx)
         if isinstance(event, AddDisturbance):
-            api = next(self._api_ids)
-            self.api_of[self.ctx.ids[event.name]] = api
-            self._names[api] = event.name
+            self._register(event.name)
         elif isinstance(event, SwapCheckpoint):
             self.checkpoint = self.infos[event.name]
         self._note(loop.state.i, event)
@@ -192,8 +190,17 @@ class LiveRun:
         """Add ``item`` (its start_t counts from now); its API id."""
         while (name := f"live{self._fresh}") in self._taken or name in self.ctx.ids:
             self._fresh += 1
-        self.apply(loop, AddDisturbance(at=loop.state.t, name=name, disturbance=item))
-        return self.api_of[self.ctx.ids[name]]
+        event = AddDisturbance(at=loop.state.t, name=name, disturbance=item)
+        apply_event(loop, event, self.ctx)
+        self._note(loop.state.i, event)
+        return self._register(name)
+
+    def _register(self, name: str) -> int:
+        """The API id of the item just added as ``name``."""
+        api = next(self._api_ids)
+        self.api_of[self.ctx.ids[name]] = api
+        self._names[api] = name
+        return api
 
     def remove(self, loop: ClosedLoop, api: int) -> bool:
         """Remove the item with API id ``api``; False when no such item is active."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException, Query
 
-from server.http.deps import SimDep, command
+from server.http.deps import SimDep
 from server.http.schemas import DisturbanceAdded, DisturbanceList, DisturbanceRequest
 from server.http.views import active_disturbances
 
@@ -16,7 +16,7 @@ def add_disturbance(sim: SimDep, req: DisturbanceRequest) -> DisturbanceAdded:
     """A push (``force``), a wind (``wind_velocity``), extra noise (``noise``), or any of
     sim_core's kinds by ``kind``: force, wind, noise, dryden (turbulence), gust (1-cosine),
     constant, with the kind's own fields; its start_t counts from now."""
-    item_id = command(sim.add_disturbance, req.item())
+    item_id = sim.add_disturbance(req.item())
     return DisturbanceAdded(id=item_id, active=active_disturbances(sim.latest))
 
 
@@ -32,7 +32,7 @@ def clear_disturbances(
 ) -> DisturbanceList:
     """Remove the added disturbances (the preset's own constant and noise stay)."""
     if id is None:
-        command(sim.clear_disturbances)
-    elif not command(sim.remove_disturbance, id):
+        sim.clear_disturbances()
+    elif not sim.remove_disturbance(id):
         raise HTTPException(404, f"no active disturbance with id {id}")
     return DisturbanceList(active=active_disturbances(sim.latest))

@@ -25,13 +25,13 @@ async def state(sim: SimDep) -> StateResponse:
 
 @router.post("/pause", response_model=RunStatus)
 def pause(sim: SimDep) -> RunStatus:
-    command(sim.pause)
+    sim.pause()
     return sim.latest.status
 
 
 @router.post("/resume", response_model=RunStatus, responses={409: {"model": Error, "description": "the run cannot resume"}})
 def resume(sim: SimDep) -> RunStatus:
-    command(sim.resume)
+    sim.resume()
     return sim.latest.status
 
 
@@ -42,7 +42,7 @@ def resume(sim: SimDep) -> RunStatus:
 def step(sim: SimDep, req: StepRequest | None = None) -> RunStatus:
     """Fly a paused run a few steps (the twin beside it, a scenario's events at their steps)
     and stay paused: to look at a transient one step at a time. 409 while the run flies."""
-    command(sim.step, (req or StepRequest()).steps)
+    sim.step((req or StepRequest()).steps)
     return sim.latest.status
 
 
@@ -64,12 +64,12 @@ def reset(sim: SimDep, req: ResetRequest | None = None) -> RunStatus:
 
 @router.post("/speed", response_model=RunStatus)
 def speed(sim: SimDep, req: SpeedRequest) -> RunStatus:
-    command(sim.set_speed, req.speed)
+    sim.set_speed(req.speed)
     return sim.latest.status
 
 
 @router.post("/ude/toggle", response_model=UdeResponse)
 def ude_toggle(sim: SimDep, req: UdeRequest | None = None) -> UdeResponse:
     """No body: flip the UDE. {"enabled": bool}: set it."""
-    enabled = command(sim.toggle_ude) if req is None else command(sim.set_ude, req.enabled)
+    enabled = sim.toggle_ude() if req is None else sim.set_ude(req.enabled)
     return UdeResponse(ude_enabled=enabled)

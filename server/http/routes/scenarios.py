@@ -102,7 +102,7 @@ def recording(
     every checkpoint flown, the code version and every command with the step it took effect
     before; with format=npz also the run's traces (the last 10 minutes the ring holds), which
     the replay compares itself with."""
-    rec, traces = command(sim.recording)
+    rec, traces = sim.recording()
     if rec.stopped:
         raise HTTPException(409, f"no recording of this run: {rec.stopped}; POST /reset starts a new one")
     try:

@@ -55,4 +55,4 @@ async def get_twin(sim: SimDep) -> TwinState:
 @router.delete("/twin", response_model=TwinEnded)
 def end_twin(sim: SimDep) -> TwinEnded:
     """End the twin (the main run flies on); ended is false when none was flying."""
-    return TwinEnded(ended=command(sim.end_twin))
+    return TwinEnded(ended=sim.end_twin())
