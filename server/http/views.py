@@ -24,21 +24,18 @@ def _forces_errors(s: Snapshot) -> tuple[Forces | None, Errors | None]:
     return None, None
 
 
+def _bodies(s: Snapshot) -> dict:
+    """What /state shows of the main run and of the twin alike."""
+    attitudes = Attitudes(quaternions=s.quaternions, body_rates=s.body_rates)
+    return {"x": s.x, "payload_pos": s.payload_pos, "drone_pos": s.drone_pos, "attitudes": attitudes}
+
+
 def state_response(p: Published) -> StateResponse:
     s = p.snapshot
     forces, errors = _forces_errors(s)
     return StateResponse(
-        **dict(p.status),
-        x=s.x,
-        x_ref=s.x_ref,
-        payload_pos=s.payload_pos,
-        payload_ref=s.payload_ref,
-        drone_pos=s.drone_pos,
-        attitudes=Attitudes(quaternions=s.quaternions, body_rates=s.body_rates),
-        forces=forces,
-        errors=errors,
-        disturbances=active_disturbances(p),
-        twin=twin_state(p),
+        **dict(p.status), **_bodies(s), x_ref=s.x_ref, payload_ref=s.payload_ref, forces=forces, errors=errors,
+        disturbances=active_disturbances(p), twin=twin_state(p),
     )
 
 
@@ -46,17 +43,7 @@ def twin_state(p: Published) -> TwinState | None:
     if p.twin is None or p.twin_snapshot is None:
         return None
     s = p.twin_snapshot
-    _, errors = _forces_errors(s)
-    return TwinState(
-        **dict(p.twin),
-        alive=s.alive,
-        reason=s.reason,
-        x=s.x,
-        payload_pos=s.payload_pos,
-        drone_pos=s.drone_pos,
-        attitudes=Attitudes(quaternions=s.quaternions, body_rates=s.body_rates),
-        errors=errors,
-    )
+    return TwinState(**dict(p.twin), **_bodies(s), alive=s.alive, reason=s.reason, errors=_forces_errors(s)[1])
 
 
 def active_disturbances(p: Published) -> list[ActiveDisturbance]:
