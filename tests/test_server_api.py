@@ -302,9 +302,10 @@ def test_step_flies_a_paused_run_as_it_would_have_flown(fresh):
     assert fresh.post("/step", json={"steps": 2.0}).status_code == 409  # 2.0 is an integer to JSON Schema
     fresh.post("/speed", json={"speed": 10.0}).raise_for_status()
     straight = wait_sim(fresh, 1.5)["step"]
+    fresh.post("/speed", json={"speed": 1.0}).raise_for_status()  # a few steps at most before the pause
     fresh.post("/reset", json={"trajectory": "figure8", "seed": 0}).raise_for_status()
     k = fresh.post("/pause").json()["step"]
-    assert k < straight - 100
+    assert k < straight - 100, f"paused at step {k} only"
     while k < straight:
         r = fresh.post("/step", json={"steps": min(100, straight - k)})
         assert r.status_code == 200, r.text
@@ -314,7 +315,8 @@ def test_step_flies_a_paused_run_as_it_would_have_flown(fresh):
     assert state(fresh)["step"] == straight, "a stepped run must stay paused"
     stepped = _x_at_step(fresh, straight)
     fresh.post("/reset", json={"trajectory": "figure8", "seed": 0}).raise_for_status()
-    wait_sim(fresh, 1.6)
+    fresh.post("/speed", json={"speed": 10.0}).raise_for_status()
+    wait_until(lambda: state(fresh)["step"] >= straight, timeout=60, what=f"step {straight}")
     assert _x_at_step(fresh, straight) == stepped
     assert fresh.post("/step", json={"steps": 1}).status_code == 409
 
