@@ -14,22 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_core.assets import ENV_MODELS_DIR, checkpoint_path, models_dir
+from sim_core.assets import checkpoint_path, models_dir
 from sim_core.cli_base import (
-    EXIT_LEFT_DOMAIN, EXIT_MISMATCH, UsageError, add_compile_arg, add_json_arg, add_quiet_arg, deprecated_alias, print_result,
+    EXIT_LEFT_DOMAIN, EXIT_MISMATCH, UsageError, add_compile_arg, add_json_arg, add_models_dir_arg, add_quiet_arg, deprecated_alias,
+    print_result,
 )
 from sim_core.cli_base import bounded as _bounded
 from sim_core.params import PRESET_NAMES
 from sim_core.reference import TRAJECTORIES
-
-
-def add_models_dir_arg(sp: argparse.ArgumentParser) -> None:
-    """``--models-dir``: where bare checkpoint names are looked up."""
-    sp.add_argument(
-        "--models-dir",
-        metavar="DIR",
-        help=f"folder of checkpoints for bare names (default: ${ENV_MODELS_DIR}, else the shipped models)",
-    )
 
 
 def resolve_checkpoint(args) -> Path:

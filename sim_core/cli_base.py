@@ -15,6 +15,8 @@ import os
 import sys
 from collections.abc import Callable
 
+from sim_core.assets import ENV_MODELS_DIR
+
 EXIT_OK = 0
 EXIT_FAILURE = 1  # the command could not do its work: an unreadable or refused file, a failed run
 EXIT_USAGE = 2  # bad options, or an input document that fails validation
@@ -167,10 +169,17 @@ def _commands(parser: argparse.ArgumentParser) -> set[str]:
 
 def failure_message(e: Exception) -> str:
     """One line for an exception: its message, prefixed by its type where that is not one of the
-    user-facing kinds (a bug must still read as one line)."""
-    from sim_core.ccm.checkpoint import CheckpointError
-
+    user-facing kinds (a bug must still read as one line); a refused checkpoint is a ValueError."""
     text = str(e).strip()
     msg = text.splitlines()[0][:300] if text else type(e).__name__
-    plain = isinstance(e, (Failure, CheckpointError, ValueError, OSError))
+    plain = isinstance(e, (Failure, ValueError, OSError))
     return msg if plain else f"unexpected {type(e).__name__}: {msg}"
+
+
+def add_models_dir_arg(sp: argparse.ArgumentParser) -> None:
+    """``--models-dir``: where bare checkpoint names are looked up."""
+    sp.add_argument(
+        "--models-dir",
+        metavar="DIR",
+        help=f"folder of checkpoints for bare names (default: ${ENV_MODELS_DIR}, else the shipped models)",
+    )

@@ -6,7 +6,7 @@ import sys
 
 
 def add_parser(sub) -> None:
-    from sim_core.cli import add_models_dir_arg
+    from sim_core.cli_base import add_models_dir_arg
     from sim_core.cli_base import EXIT_LEFT_DOMAIN, add_compile_arg, add_json_arg, add_quiet_arg
     from sim_core.cli_base import bounded as _bounded
 

@@ -49,7 +49,7 @@ def _shown(value) -> str:
 def add_parsers(subparsers: Any) -> None:
     """Register ``train`` and ``certify`` on an argparse subparsers object."""
     from sim_core.ccm.train import TrainConfig
-    from sim_core.cli import add_models_dir_arg
+    from sim_core.cli_base import add_models_dir_arg
 
     tp = subparsers.add_parser(
         "train",
