@@ -14,7 +14,7 @@ from sim_core.params import preset
 
 from server.app import Service
 from server.checkpoints import FALLBACK_NAME
-from server.scene.live import ASSETS, load_obj
+from server.scene.bodies import ASSETS, load_obj
 from server.testing import models_copy, wait_until
 
 from support import gui, listen

@@ -26,7 +26,7 @@ from server.campaigns.jobs import Campaigns
 from server.scene.campaign_panel import CampaignPanel
 from server.scene.monitor_panel import MonitorPanel, status_line
 from server.contract import Building, Conflict, LoopNotRunning, Published, Sim
-from server.scene.bodies import ASSETS, DRONE_COLORS, load_obj
+from server.scene.bodies import MAIN, PAYLOAD_COLOR, TWIN, TWIN_COLOR, Rig
 
 FORCE_SCALE = 0.5  # m of arrow per N: the preset's 0.3-0.6 N read at a glance
 TRAIL_POINTS = 300
@@ -37,9 +37,7 @@ GUI_EVERY_S = 0.25  # status line, charts and control sync
 GUST_MS = 8.0
 GUST_S = (2.0, 0.5)  # duration, ramp
 TURBULENCE_W20_MAX = 23.0  # the handbook's severe W_20 [m/s] (light 7.7, moderate 15)
-TWIN_COLOR = (40, 190, 220)  # cyan: payload, trail, rotors and cables of the twin
-TWIN_HEX = "#1ab"
-TWIN_OPACITY = 0.4
+TWIN_HEX = "#1ab"  # the twin's curves in the charts (TWIN_COLOR in the scene)
 _UNSET = object()
 
 
@@ -111,39 +109,16 @@ class Scene:
         sc.add_grid("/ground", width=10.0, height=8.0, cell_size=0.5, position=(0.0, 0.0, -0.6))
         self.ref_path = sc.add_line_segments("/reference/path", np.zeros((1, 2, 3)), (150, 150, 150), thickness=0.012)
         self.ref_point = sc.add_icosphere("/reference/point", radius=0.05, color=(40, 200, 80), opacity=0.6)
-        self.payload = sc.add_icosphere("/payload", radius=0.07, color=(240, 150, 30))
-        self.cables = sc.add_line_segments("/cables", np.zeros((3, 2, 3)), (40, 40, 40), thickness=0.008)
-        self.trail = sc.add_line_segments("/payload_trail", np.zeros((1, 2, 3)), (240, 150, 30), thickness=0.01)
-        parts = load_obj(ASSETS / "quadrotor.obj")
-        self.drones = []
-        for j, color in enumerate(DRONE_COLORS):
-            frame = sc.add_frame(f"/drones/d{j + 1}", show_axes=False)
-            v, f = parts["frame"]
-            sc.add_mesh_simple(f"/drones/d{j + 1}/frame", v, f, color=(60, 60, 60), side="double")
-            v, f = parts["rotors"]
-            sc.add_mesh_simple(f"/drones/d{j + 1}/rotors", v, f, color=color, opacity=0.8, side="double")
-            self.drones.append(frame)
+        self.rig = Rig(sc, "", MAIN)
+        self.trail = sc.add_line_segments("/payload_trail", np.zeros((1, 2, 3)), PAYLOAD_COLOR, thickness=0.01)
         arrow = {"shaft_radius": 0.012, "head_radius": 0.03, "head_length": 0.06}
         self.dist_arrows = sc.add_arrows("/forces/disturbance", np.zeros((4, 2, 3)), (220, 30, 30), **arrow)
         self.ude_arrows = sc.add_arrows("/forces/ude_estimate", np.zeros((4, 2, 3)), (30, 90, 230), **arrow)
         self.domain_label = sc.add_label("/status_label", "", position=(0.0, 0.0, 1.4), visible=False)
-        self._build_twin(parts)
-
-    def _build_twin(self, parts) -> None:
-        """The twin: the same bodies, translucent and cyan, under one node shown only while it flies."""
-        sc = self.server.scene
+        # the twin: the same bodies, translucent and cyan, under one node shown only while it flies
         self.twin_root = sc.add_frame("/twin", show_axes=False, visible=False)
-        self.twin_payload = sc.add_icosphere("/twin/payload", radius=0.07, color=TWIN_COLOR, opacity=0.55)
-        self.twin_cables = sc.add_line_segments("/twin/cables", np.zeros((3, 2, 3)), (120, 200, 220), thickness=0.008)
+        self.twin_rig = Rig(sc, "/twin", TWIN)
         self.twin_trail = sc.add_line_segments("/twin/payload_trail", np.zeros((1, 2, 3)), TWIN_COLOR, thickness=0.01)
-        self.twin_drones = []
-        for j in range(3):
-            frame = sc.add_frame(f"/twin/drones/d{j + 1}", show_axes=False)
-            v, f = parts["frame"]
-            sc.add_mesh_simple(f"/twin/drones/d{j + 1}/frame", v, f, color=(90, 130, 140), opacity=TWIN_OPACITY, side="double")
-            v, f = parts["rotors"]
-            sc.add_mesh_simple(f"/twin/drones/d{j + 1}/rotors", v, f, color=TWIN_COLOR, opacity=TWIN_OPACITY, side="double")
-            self.twin_drones.append(frame)
 
     def _draw(self, p: Published) -> None:
         s = p.snapshot
@@ -154,15 +129,11 @@ class Scene:
         trail_grew = self._extend_trail(p, payload)
         trail_colors = self.monitor_panel.trail_colors(p, len(self._trail)) if trail_grew else None
         with self.server.atomic():  # a browser never sees drones moved but cables not
-            self.payload.position = payload
+            drones = None if s.drone_pos is None else np.asarray(s.drone_pos)
+            self.rig.update(payload, drones, s.quaternions)
             self.ref_point.position = np.asarray(s.payload_ref)
-            if s.drone_pos is not None:
-                drones = np.asarray(s.drone_pos)
-                for frame, pos, q in zip(self.drones, drones, s.quaternions):
-                    frame.position, frame.wxyz = pos, np.asarray(q)
-                self.cables.points = np.stack([np.repeat(payload[None], 3, 0), drones], 1)
-                if s.last is not None:
-                    self._draw_forces(s.last, payload, drones)
+            if drones is not None and s.last is not None:
+                self._draw_forces(s.last, payload, drones)
             if trail_grew and len(self._trail) > 1:
                 pts = np.asarray(self._trail)
                 self.trail.points = np.stack([pts[:-1], pts[1:]], 1)
@@ -184,12 +155,7 @@ class Scene:
         if s is None:
             return
         payload = np.asarray(s.payload_pos)
-        self.twin_payload.position = payload
-        if s.drone_pos is not None:
-            drones = np.asarray(s.drone_pos)
-            for frame, pos, q in zip(self.twin_drones, drones, s.quaternions):
-                frame.position, frame.wxyz = pos, np.asarray(q)
-            self.twin_cables.points = np.stack([np.repeat(payload[None], 3, 0), drones], 1)
+        self.twin_rig.update(payload, None if s.drone_pos is None else np.asarray(s.drone_pos), s.quaternions)
         key = (p.run_id, p.twin_id)
         if key != self._twin_trail_key:
             self._twin_trail, self._twin_trail_key, self._twin_trail_t = [], key, -math.inf

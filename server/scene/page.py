@@ -24,7 +24,7 @@ from sim_core.dynamics import drone_positions
 from sim_core.params import PhysicalParams
 
 from server.scene.camera import framing
-from server.scene.bodies import ASSETS, DRONE_COLORS, load_obj
+from server.scene.bodies import MAIN, PAYLOAD_COLOR, Rig
 
 FPS = 25  # frames a second of the page: smooth to the eye at a quarter of the 100 Hz traces
 # A page records every frame through viser's scene API, ~1 ms of Python each: past this many the
@@ -36,7 +36,6 @@ TRAIL_POINT_S = 0.1
 TRAIL_UPDATE_S = 0.5  # the trail is the page's largest message: redrawn twice a second
 LABEL_UPDATE_S = 0.2
 PAGE_FILL = 0.85  # no panel covers the page's canvas: the whole flight fills most of the view
-PAYLOAD_COLOR = (240, 150, 30)
 
 
 @dataclass(frozen=True)
@@ -122,22 +121,12 @@ def _build(server: viser.ViserServer, f: Flight) -> dict:
     ref = f.reference.astype(np.float32)
     if len(ref) > 1:
         sc.add_line_segments("/reference/path", np.stack([ref[:-1], ref[1:]], 1), (150, 150, 150), thickness=0.012)
-    nodes = {
+    return {
         "ref_point": sc.add_icosphere("/reference/point", radius=0.05, color=(40, 200, 80), opacity=0.6),
-        "payload": sc.add_icosphere("/payload", radius=0.07, color=PAYLOAD_COLOR),
+        "rig": Rig(sc, "", MAIN),
         "label": sc.add_label("/payload/label", "", position=(0.0, 0.0, -0.25)),
-        "cables": sc.add_line_segments("/cables", np.zeros((3, 2, 3), np.float32), (40, 40, 40), thickness=0.008),
         "trail": sc.add_line_segments("/payload_trail", np.zeros((1, 2, 3), np.float32), PAYLOAD_COLOR, thickness=0.01),
-        "drones": [],
     }
-    parts = load_obj(ASSETS / "quadrotor.obj")
-    for j, color in enumerate(DRONE_COLORS):
-        nodes["drones"].append(sc.add_frame(f"/drones/d{j + 1}", show_axes=False))
-        v, fc = parts["frame"]
-        sc.add_mesh_simple(f"/drones/d{j + 1}/frame", v, fc, color=(60, 60, 60), side="double")
-        v, fc = parts["rotors"]
-        sc.add_mesh_simple(f"/drones/d{j + 1}/rotors", v, fc, color=color, opacity=0.8, side="double")
-    return nodes
 
 
 def _play(serializer, f: Flight, nodes: dict) -> None:
@@ -153,11 +142,8 @@ def _play(serializer, f: Flight, nodes: dict) -> None:
     for k in range(n):
         if k:
             serializer.insert_sleep(dt)
-        nodes["payload"].position = payload[k]
+        nodes["rig"].update(payload[k], drones[k], wxyz[k])
         nodes["ref_point"].position = ref[k]
-        for frame, pos, q in zip(nodes["drones"], drones[k], wxyz[k]):
-            frame.position, frame.wxyz = pos, q
-        nodes["cables"].points = np.stack([np.repeat(payload[k][None], 3, 0), drones[k]], 1)
         if k % label_every == 0:
             nodes["label"].text = f"t = {f.t[k]:.1f} s · |e| = {100 * f.error[k]:.1f} cm"
         if k % trail_every == 0 and k > 0:
