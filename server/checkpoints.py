@@ -17,7 +17,7 @@ from sim_core.assets import shipped_models_dir
 from sim_core.ccm.checkpoint import MAX_CHECKPOINT_BYTES, CheckpointError, load_checkpoint
 from sim_core.ccm.model import CCMModel
 
-from server.contract import CheckpointInfo
+from server.contract import CheckpointFile, CheckpointInfo
 
 
 MODELS_DIR = shipped_models_dir()  # the shipped checkpoints (a Service takes assets.models_dir())
@@ -95,11 +95,24 @@ def load_named(models_dir: Path, name: str) -> tuple[CCMModel, CheckpointInfo]:
     return model, CheckpointInfo(name=path.name, sha256=info["sha256"], format=info["format"], source="models/")
 
 
-def load_upload(data: bytes, filename: str | None) -> tuple[CCMModel, CheckpointInfo]:
-    """Load uploaded bytes; raises CheckpointError with the reason."""
-    shown = Path(filename or "upload").name[:128] or "upload"
-    model, info = _load(data, shown)
-    return model, CheckpointInfo(name=shown, sha256=info["sha256"], format=info["format"], source="upload")
+def read_named(models_dir: Path, name: str) -> CheckpointFile:
+    """models_dir/name as bytes, unopened (the sim process loads it); raises BadCheckpointName,
+    CheckpointNotFound, or CheckpointError for a file over the size limit."""
+    path = resolve(models_dir, name)
+    if path.stat().st_size > MAX_CHECKPOINT_BYTES:
+        raise CheckpointError(f"{path.name}: over the {MAX_CHECKPOINT_BYTES}-byte checkpoint limit")
+    return CheckpointFile(data=path.read_bytes(), name=path.name, source="models/")
+
+
+def uploaded(data: bytes, filename: str | None) -> CheckpointFile:
+    """Uploaded bytes, unopened, under the name the user sent (its base name, printable)."""
+    return CheckpointFile(data=data, name=Path(filename or "upload").name[:128] or "upload", source="upload")
+
+
+def load_file(file: CheckpointFile) -> tuple[CCMModel, CheckpointInfo]:
+    """Load a file read by ``read_named`` or ``uploaded``; raises CheckpointError with the reason."""
+    model, info = _load(file.data, file.name)
+    return model, CheckpointInfo(name=file.name, sha256=info["sha256"], format=info["format"], source=file.source)
 
 
 def _load(source: Path | bytes, shown: str):

@@ -21,7 +21,6 @@ from sim_core.params import DisturbanceParams, PhysicalParams, PlantParams
 from sim_core.snapshot import Snapshot
 
 if TYPE_CHECKING:
-    from sim_core.ccm.model import CCMModel
     from sim_core.traces import Traces
 
 T = TypeVar("T")
@@ -208,16 +207,11 @@ class Command:
     """One row of the command table.
 
     name: the ``Sim`` method (``Runner``'s runs it in the sim thread); timeout_s: how long the
-    client waits for the answer; checkpoint: its ``model`` argument is an N-CCM, which crosses to
-    the sim process as checkpoint bytes (``CheckpointBytes``); watched: the sim process hands the
-    handler the certificate monitor's copy of that model too (``watched=``); attribute: a
-    property, read rather than called.
+    client waits for the answer; attribute: a property, read rather than called.
     """
 
     name: str
     timeout_s: float = COMMAND_TIMEOUT_S
-    checkpoint: bool = False
-    watched: bool = False
     attribute: bool = False
 
 
@@ -235,8 +229,8 @@ COMMANDS: dict[str, Command] = {
         Command("add_disturbance"),
         Command("remove_disturbance"),
         Command("clear_disturbances"),
-        Command("set_model", checkpoint=True, watched=True),
-        Command("fork_twin", timeout_s=PLAN_TIMEOUT_S, checkpoint=True),
+        Command("set_checkpoint"),
+        Command("fork_twin", timeout_s=PLAN_TIMEOUT_S),
         Command("end_twin"),
         Command("record"),
         Command("plant", attribute=True),
@@ -245,10 +239,13 @@ COMMANDS: dict[str, Command] = {
 
 
 @dataclass(frozen=True)
-class CheckpointBytes:
-    """An N-CCM on its way to the sim process: ``sim_core.ccm.checkpoint.checkpoint_bytes``."""
+class CheckpointFile:
+    """A checkpoint file as the HTTP process read it, unopened: the sim process loads it (and
+    refuses a bad one with a CheckpointError naming the file)."""
 
     data: bytes
+    name: str  # the file name shown (models/NAME, or the upload's own name)
+    source: Literal["models/", "upload"]
 
 
 class Sim(Protocol):
@@ -285,15 +282,15 @@ class Sim(Protocol):
     def add_disturbance(self, item: Disturbance) -> int: ...
     def remove_disturbance(self, item_id: int) -> bool: ...
     def clear_disturbances(self) -> None: ...
-    def set_model(self, model: CCMModel, info: CheckpointInfo) -> None: ...
+    def set_checkpoint(self, file: CheckpointFile) -> CheckpointInfo: ...
     def fork_twin(
-        self, *, model: CCMModel | None = None, info: CheckpointInfo | None = None, controller: str | None = None,
+        self, *, checkpoint: CheckpointFile | None = None, controller: str | None = None,
         ude_enabled: bool | None = None, attitude: bool | None = None,
     ) -> TwinInfo | Building: ...
     def end_twin(self) -> bool: ...
 
 
 __all__ = [
-    "COMMANDS", "BuildStatus", "Building", "CheckpointBytes", "CheckpointInfo", "Command", "Conflict", "HostSetup", "LoopNotRunning",
+    "COMMANDS", "BuildStatus", "Building", "CheckpointFile", "CheckpointInfo", "Command", "Conflict", "HostSetup", "LoopNotRunning",
     "MonitorStatus", "Published", "Run", "RunState", "RunStatus", "ScenarioStatus", "Sim", "TwinInfo",
 ]

@@ -130,11 +130,11 @@ def _settled(svc) -> None:
 def test_live_numbers_are_the_certifiers_at_the_flown_steps_and_follow_a_swap(svc, api):
     r = svc.runner
     default, _ = ckpt.load_named(svc.models_dir, DEFAULT_CHECKPOINT.name)
-    authors, authors_info = ckpt.load_named(svc.models_dir, ckpt.FALLBACK_NAME)
+    authors, _ = ckpt.load_named(svc.models_dir, ckpt.FALLBACK_NAME)
     api.post("/reset", json={"trajectory": "figure8"}).raise_for_status()
     wait_until(lambda: r.latest.status.monitor.evaluations >= 4, timeout=60, what="4 evaluations")
     r.pause()  # swapped while paused: the steps from t_swap on fly the authors' networks
-    r.set_model(authors, authors_info)
+    r.set_checkpoint(ckpt.read_named(svc.models_dir, ckpt.FALLBACK_NAME))
     t_swap = r.latest.status.t
     r.resume()
     wait_until(lambda: (r.latest.status.monitor.t or 0) >= t_swap + 0.3, timeout=60, what="evaluations after the swap")

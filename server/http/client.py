@@ -25,11 +25,9 @@ from typing import Any, Callable, TypeVar
 
 import numpy as np
 
-from sim_core.ccm.checkpoint import checkpoint_bytes
-from sim_core.ccm.model import CCMModel
 from sim_core.traces import Traces
 
-from server.contract import COMMAND_TIMEOUT_S, COMMANDS, CheckpointBytes, Command, HostSetup, LoopNotRunning, Published, Run
+from server.contract import COMMAND_TIMEOUT_S, COMMANDS, Command, HostSetup, LoopNotRunning, Published, Run
 from server.rings import apply_part, copy_rows, scenario0
 
 T = TypeVar("T")
@@ -56,7 +54,7 @@ class RemoteRunner:
         self._gone: str | None = "the sim process is not started"
         self._error: str | None = None
         for c in COMMANDS.values():  # every other command is _rpc under its name, no frame between
-            if not (c.attribute or c.checkpoint):
+            if not c.attribute:
                 setattr(self, c.name, functools.partial(self._rpc, c.name, timeout=c.timeout_s))
 
     # ----- lifecycle -----
@@ -224,27 +222,14 @@ class RemoteRunner:
                 fut.set_exception(LoopNotRunning(why))
 
 
-def _as_bytes(v: Any) -> Any:
-    return CheckpointBytes(checkpoint_bytes(v)) if isinstance(v, CCMModel) else v
-
-
-def _sent(c: Command):
-    """RemoteRunner's property for the command ``c``, or its method for a command that carries an
-    N-CCM (sent as checkpoint bytes)."""
-    if c.attribute:
-        return property(lambda self: self._rpc(c.name, timeout=c.timeout_s), doc=f"As ``Runner.{c.name}``, read in the sim process.")
-    def send(self: RemoteRunner, *args, **kwargs):
-        args = tuple(_as_bytes(a) for a in args)
-        return self._rpc(c.name, *args, timeout=c.timeout_s, **{k: _as_bytes(v) for k, v in kwargs.items()})
-
-    send.__name__ = send.__qualname__ = c.name
-    send.__doc__ = f"As ``Runner.{c.name}``, run in the sim process."
-    return send
+def _read(c: Command) -> property:
+    """RemoteRunner's property for the attribute command ``c``."""
+    return property(lambda self: self._rpc(c.name, timeout=c.timeout_s), doc=f"As ``Runner.{c.name}``, read in the sim process.")
 
 
 for _c in COMMANDS.values():
-    if _c.attribute or _c.checkpoint:  # the others: _rpc bound to their name (RemoteRunner.__init__)
-        setattr(RemoteRunner, _c.name, _sent(_c))
+    if _c.attribute:  # the others: _rpc bound to their name (RemoteRunner.__init__)
+        setattr(RemoteRunner, _c.name, _read(_c))
 
 
 def _stopped(p: Published) -> Published:

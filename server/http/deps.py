@@ -62,15 +62,18 @@ def command(fn: Callable[..., T], *args: Any, loc: tuple[str, ...] = ("body",), 
     any other invalid body. (Conflict and LoopNotRunning are the app's handlers': 409 and 503.)"""
     try:
         return fn(*args, **kwargs)
+    except CheckpointError:
+        raise  # loading()'s, at the checkpoint's own field
     except ValueError as e:
         raise RequestValidationError([{"type": "value_error", "loc": loc, "msg": str(e)}]) from None
 
 
-def loading(fn: Callable[..., T], *args: Any, field: str | tuple[str, ...]) -> T:
-    """Run a checkpoint loader, turning its refusals into 4xx: a file that is no checkpoint is
-    well-formed content that cannot be processed, 422 at the body's field like any invalid body."""
+def loading(fn: Callable[..., T], *args: Any, field: str | tuple[str, ...], **kwargs: Any) -> T:
+    """Run what reads or loads a checkpoint (a reader here, a command whose sim process loads it),
+    turning its refusals into 4xx: a file that is no checkpoint is well-formed content that cannot
+    be processed, 422 at the body's field like any invalid body."""
     try:
-        return fn(*args)
+        return fn(*args, **kwargs)
     except ckpt.BadCheckpointName as e:
         raise HTTPException(400, str(e)) from None
     except ckpt.CheckpointNotFound as e:

@@ -285,10 +285,9 @@ class Scene:
 
     def _fork_checkpoint(self) -> None:
         try:
-            model, info = ckpt.load_named(self.models_dir, self.twin_checkpoint.value)
+            self.runner.fork_twin(checkpoint=ckpt.read_named(self.models_dir, self.twin_checkpoint.value))
         except CheckpointError as e:
             raise ValueError(str(e)) from None
-        self.runner.fork_twin(model=model, info=info)
 
     def _wind_vector(self, speed: float) -> tuple[float, float, float]:
         a = math.radians(float(self.wind_dir.value))
@@ -311,10 +310,9 @@ class Scene:
 
     def _load_checkpoint(self) -> None:
         try:
-            model, info = ckpt.load_named(self.models_dir, self.checkpoint.value)
+            self.runner.set_checkpoint(ckpt.read_named(self.models_dir, self.checkpoint.value))
         except CheckpointError as e:
             raise ValueError(str(e)) from None
-        self.runner.set_model(model, info)
 
     # ----- scenarios and turbulence: the "Scenario" folder, its controls and their sync -----
 

@@ -15,8 +15,6 @@ which would pass torch tensors as shared-memory handles).
 
 from __future__ import annotations
 
-import collections
-import hashlib
 import pickle
 import signal
 import sys
@@ -30,8 +28,6 @@ from typing import Any, Callable
 
 import torch
 
-from sim_core.ccm.checkpoint import load_checkpoint
-from sim_core.ccm.model import CCMModel
 from sim_core.closed_loop import ClosedLoop
 from sim_core.params import preset as make_preset
 from sim_core.traces import Traces
@@ -39,9 +35,9 @@ from sim_core.twin import prepare
 
 from server import checkpoints as ckpt
 from server.sim.plan import plan
-from server.sim.monitor import LiveMonitor, Watched
+from server.sim.monitor import LiveMonitor
 from server.priority import ask_realtime, freeze_startup_objects
-from server.contract import COMMANDS, EVALUATOR_NICE, CheckpointBytes, Command, HostSetup
+from server.contract import COMMANDS, EVALUATOR_NICE, HostSetup
 from server.rings import Cursor, ring_update
 from server.sim.runner import Runner
 
@@ -51,7 +47,6 @@ PUBLISH_WAIT_S = 0.1  # the sender's longest sleep without a publish (it notices
 # answer does not wait for the gap (``_sender``'s now).
 SEND_GAP_S = 0.02
 RPC_THREADS = 4
-MODEL_CACHE = 8
 
 
 def build_runner(
@@ -138,52 +133,12 @@ def _sender(runner: Runner, pub: Connection, stop: threading.Event, priority: in
 # ----- the commands -----
 
 
-class _Models:
-    """The checkpoints this process loaded, by sha256: a swap back and forth between a few loads
-    each once (a load is ~10 ms of Python, which the sim thread would wait on for the GIL)."""
-
-    def __init__(self, size: int = MODEL_CACHE) -> None:
-        self.size, self._lock = size, threading.Lock()
-        self._have: collections.OrderedDict[str, tuple[CCMModel, Watched]] = collections.OrderedDict()
-
-    def get(self, data: bytes) -> tuple[CCMModel, Watched]:
-        key = hashlib.sha256(data).hexdigest()
-        with self._lock:
-            hit = self._have.get(key)
-            if hit is not None:
-                self._have.move_to_end(key)
-                return hit
-        got = (load_checkpoint(data)[0], Watched(data))
-        with self._lock:
-            self._have[key] = got
-            while len(self._have) > self.size:
-                self._have.popitem(last=False)
-        return got
-
-
 # what a reply carries in place of the runner's own objects: the ring a record's rows are in, by its id
 _REPLIES: dict[str, Callable[[Any], Any]] = {"record": lambda out: (out[0], id(out[1]))}
 
 
-def _with_models(c: Command, models: _Models, args: tuple, kwargs: dict) -> tuple[tuple, dict]:
-    """The arguments of a checkpoint command with its checkpoint bytes loaded (and the monitor's
-    copy of the model as ``watched=`` where the command takes one)."""
-    loaded = {}
-
-    def model(v):
-        if not isinstance(v, CheckpointBytes):
-            return v
-        loaded["model"], loaded["watched"] = models.get(v.data)
-        return loaded["model"]
-
-    args, kwargs = tuple(map(model, args)), {k: model(v) for k, v in kwargs.items()}
-    if c.watched and loaded:
-        kwargs["watched"] = loaded["watched"]
-    return args, kwargs
-
-
 def _answer(
-    cmd: Connection, lock: threading.Lock, runner: Runner, models: _Models, req: tuple, now: threading.Event
+    cmd: Connection, lock: threading.Lock, runner: Runner, req: tuple, now: threading.Event
 ) -> None:
     """Run the command ``req`` names (a row of COMMANDS) on the runner and send its answer."""
     rid, name, args, kwargs = req
@@ -191,12 +146,7 @@ def _answer(
         c = COMMANDS.get(name)
         if c is None:
             raise AttributeError(f"the sim process has no command {name!r}")
-        if c.attribute:
-            out = getattr(runner, name)
-        else:
-            if c.checkpoint:
-                args, kwargs = _with_models(c, models, args, kwargs)
-            out = getattr(runner, name)(*args, **kwargs)
+        out = getattr(runner, name) if c.attribute else getattr(runner, name)(*args, **kwargs)
         reply = (rid, True, _REPLIES[name](out) if name in _REPLIES else out)
     except Exception as e:  # noqa: BLE001 - the caller gets it, as in its own thread
         reply = (rid, False, e)
@@ -234,7 +184,7 @@ def main(cmd_fd: int, pub_fd: int, setup: HostSetup) -> int:
         target=_sender, args=(runner, pub, stop, setup.priority, now), name="slungsim-publish", daemon=True
     )
     sender.start()
-    lock, models = threading.Lock(), _Models()
+    lock = threading.Lock()
     with ThreadPoolExecutor(RPC_THREADS, thread_name_prefix="slungsim-command") as pool:
         while True:
             try:
@@ -243,7 +193,7 @@ def main(cmd_fd: int, pub_fd: int, setup: HostSetup) -> int:
                 break  # the service is gone
             if req == "stop":
                 break
-            pool.submit(_answer, cmd, lock, runner, models, req, now)
+            pool.submit(_answer, cmd, lock, runner, req, now)
     runner.stop()
     runner.changed.set()
     stop.set()

@@ -8,6 +8,7 @@ they only read ``Runner.latest``, an immutable record replaced after each step o
 from __future__ import annotations
 
 import collections
+import hashlib
 import itertools
 import queue
 import threading
@@ -27,6 +28,7 @@ from sim_core.params import PhysicalParams, PlantParams
 from sim_core.traces import CERTIFICATE_SIGNALS, Traces
 from sim_core.twin import Lockstep, fork, prepare
 
+from server import checkpoints as ckpt
 from server.contract import (
     COMMAND_TIMEOUT_S,
     RTF_WINDOW_S,
@@ -35,6 +37,7 @@ from server.contract import (
     TRACE_CAPACITY,
     Building,
     BuildStatus,
+    CheckpointFile,
     CheckpointInfo,
     Conflict,
     LoopNotRunning,
@@ -50,6 +53,8 @@ from server.sim.monitor import LiveMonitor, Watched
 from server.priority import DUTY_CHECK_STEPS, FIFO_MAX_DUTY, FIFO_RETURN_DUTY, ask_realtime, check_priority, drop_realtime
 
 T = TypeVar("T")
+
+MODEL_CACHE = 8  # checkpoint files kept loaded (set_checkpoint, a twin's checkpoint)
 
 @dataclass
 class _Clock:
@@ -108,6 +113,8 @@ class Runner:
         self._scheduling = "normal (not started)"
         self._fifo = self._fifo_granted = False
         self._monitor = monitor
+        self._models: collections.OrderedDict[tuple, tuple] = collections.OrderedDict()
+        self._models_lock = threading.Lock()
         self._watched_sha = checkpoint.sha256  # the controller the monitor evaluates
         self._trace_capacity = trace_capacity
         self._traces = self._ring()
@@ -449,6 +456,31 @@ class Runner:
     def clear_disturbances(self) -> None:
         self.call(lambda: self._live.clear(self._loop))
 
+    def set_checkpoint(self, file: CheckpointFile) -> CheckpointInfo:
+        """Load ``file`` (here, not in the sim thread) and fly it from the next step; its info.
+        CheckpointError, naming the file, for one that is no checkpoint: nothing changed."""
+        model, info, watched = self._load(file)
+        self.set_model(model, info, watched=watched)
+        return info
+
+    def _load(self, file: CheckpointFile) -> tuple[CCMModel, CheckpointInfo, Watched | None]:
+        """The model, its info and the monitor's copy, of the last MODEL_CACHE files loaded: a
+        swap back and forth loads each once (a load is ~10 ms of Python the sim thread would wait
+        on for the GIL)."""
+        key = (hashlib.sha256(file.data).hexdigest(), file.name, file.source)
+        with self._models_lock:
+            hit = self._models.get(key)
+            if hit is not None:
+                self._models.move_to_end(key)
+                return hit
+        model, info = ckpt.load_file(file)
+        got = (model, info, None if self._monitor is None else self._monitor.prepare(model))
+        with self._models_lock:
+            self._models[key] = got
+            while len(self._models) > MODEL_CACHE:
+                self._models.popitem(last=False)
+        return got
+
     def set_model(self, model: CCMModel, info: CheckpointInfo, *, watched: Watched | None = None) -> None:
         """Fly ``model`` from the next step; watched: its ``LiveMonitor.prepare``, if made already."""
         if self._monitor is None:
@@ -496,21 +528,24 @@ class Runner:
     def fork_twin(
         self,
         *,
-        model: CCMModel | None = None,
-        info: CheckpointInfo | None = None,
+        checkpoint: CheckpointFile | None = None,
         controller: str | None = None,
         ude_enabled: bool | None = None,
         attitude: bool | None = None,
     ) -> TwinInfo | Building:
         """Fork a twin from the run as it is at the next step boundary, replacing any twin.
-        model/info: another checkpoint's N-CCM; controller: another control law (``ccm``, ``lqr``,
-        ``geometric``); ude_enabled, attitude: switched. ValueError for an empty variant,
-        Conflict for a run that cannot fly on; ``Building`` when the variant's compiled step is
-        built first (the twin forks when it is ready)."""
-        if model is None and controller is None and ude_enabled is None and attitude is None:
+        checkpoint: another checkpoint's N-CCM (CheckpointError for a file that is none);
+        controller: another control law (``ccm``, ``lqr``, ``geometric``); ude_enabled,
+        attitude: switched. ValueError for an empty variant, Conflict for a run that cannot fly
+        on; ``Building`` when the variant's compiled step is built first (the twin forks when it
+        is ready)."""
+        if checkpoint is None and controller is None and ude_enabled is None and attitude is None:
             raise ValueError("an empty variant: give at least one of ude_enabled, checkpoint, attitude, controller")
-        if model is not None and controller not in (None, "ccm"):
+        if checkpoint is not None and controller not in (None, "ccm"):
             raise ValueError(f"a checkpoint is the N-CCM's: it cannot fly with controller {controller!r}")
+        model = info = None
+        if checkpoint is not None:
+            model, info, _ = self._load(checkpoint)
         variant: dict[str, bool | str] = {}
         if ude_enabled is not None:
             variant["ude_enabled"] = ude_enabled

@@ -14,7 +14,7 @@ from starlette.formparsers import MultiPartException, MultiPartParser
 from sim_core.ccm.checkpoint import MAX_CHECKPOINT_BYTES
 
 from server import checkpoints as ckpt
-from server.http.deps import INVALID, ModelsDir, SimDep, command, loading, read_capped, validation_errors
+from server.http.deps import INVALID, ModelsDir, SimDep, loading, read_capped, validation_errors
 from server.http.schemas import CheckpointEntry, CheckpointList, CheckpointLoaded, CheckpointLoadRequest, Error
 
 JSON_BODY_MAX = 64 * 1024
@@ -69,14 +69,15 @@ async def load_checkpoint(sim: SimDep, models_dir: ModelsDir, request: Request) 
     The controller swaps between two steps; a refused file leaves it untouched."""
     kind = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if kind == "application/json":
+        field = "name"
         name = parse_name(await read_capped(request, JSON_BODY_MAX))
-        model, info = await run_in_threadpool(lambda: loading(ckpt.load_named, models_dir, name, field="name"))
+        file = await run_in_threadpool(loading, ckpt.read_named, models_dir, name, field=field)
     elif kind == "multipart/form-data":
-        data, filename = await read_upload(request)
-        model, info = await run_in_threadpool(lambda: loading(ckpt.load_upload, data, filename, field="file"))
+        field = "file"
+        file = ckpt.uploaded(*await read_upload(request))
     else:
         raise HTTPException(415, "send application/json {\"name\": ...} or multipart/form-data with field 'file'")
-    await run_in_threadpool(command, sim.set_model, model, info)
+    info = await run_in_threadpool(loading, sim.set_checkpoint, file, field=field)
     return CheckpointLoaded(active=info)
 
 

@@ -30,13 +30,11 @@ def fork_twin(sim: SimDep, models_dir: ModelsDir, req: TwinRequest) -> TwinRespo
     attitudes, reference and noise stream, flown with the variant's changes. Both then fly
     in lockstep on the same pushes, winds and noise draws; reset, pause and speed act on
     both. A second fork replaces the first. A refused variant leaves everything as it was."""
-    v = req.variant
-    model = info = None
-    if v.checkpoint is not None:
-        model, info = loading(ckpt.load_named, models_dir, v.checkpoint, field=("variant", "checkpoint"))
-    twin = command(
-        sim.fork_twin, model=model, info=info, controller=v.controller, ude_enabled=v.ude_enabled, attitude=v.attitude,
-        loc=("body", "variant"),
+    v, field = req.variant, ("variant", "checkpoint")
+    file = None if v.checkpoint is None else loading(ckpt.read_named, models_dir, v.checkpoint, field=field)
+    twin = loading(
+        command, sim.fork_twin, checkpoint=file, controller=v.controller, ude_enabled=v.ude_enabled, attitude=v.attitude,
+        loc=("body", "variant"), field=field,
     )
     if isinstance(twin, Building):
         return JSONResponse(twin.model_dump(), status_code=202)
