@@ -53,7 +53,7 @@ class RemoteRunner:
         self._threads: list[threading.Thread] = []
         self._gone: str | None = "the sim process is not started"
         self._error: str | None = None
-        for c in COMMANDS.values():  # every other command is _rpc under its name, no frame between
+        for c in COMMANDS.values():  # each command but a read is _rpc under its name, no frame between
             if not c.attribute:
                 setattr(self, c.name, functools.partial(self._rpc, c.name, timeout=c.timeout_s))
 

@@ -56,6 +56,7 @@ T = TypeVar("T")
 
 MODEL_CACHE = 8  # checkpoint files kept loaded (set_checkpoint, a twin's checkpoint)
 
+
 @dataclass
 class _Clock:
     """Schedule of the real-time loop: step n since ``anchor`` is due at anchor + n * period."""
