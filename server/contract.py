@@ -150,13 +150,18 @@ class RunStatus(BaseModel):
     seed: int
     preset: str
     ude_enabled: bool
-    checkpoint: CheckpointInfo
+    checkpoint: CheckpointInfo = Field(description="the N-CCM's weights: flown, or flown again by a switch to controller ccm")
+    controller: str = Field(
+        "ccm", description="the control law flown: ccm (the N-CCM of checkpoint), ccm:NAME, lqr or geometric (a scenario's)"
+    )
     plant: dict[str, dict[str, Any]] = Field(
         description="the flown plant's overrides of the model, e.g. {'physical': {'m_p': 2.0}}; {} when it is the model"
     )
     scenario: ScenarioStatus | None = Field(description="the scenario being flown (POST /scenario), if any")
     warnings: tuple[str, ...]
-    monitor: MonitorStatus | None = Field(None, description="the live contraction certificate; None when it is off")
+    monitor: MonitorStatus | None = Field(
+        None, description="the live contraction certificate of the flown N-CCM (not evaluated while another controller flies); None when it is off"
+    )
     build: BuildStatus | None = Field(
         None,
         description=(

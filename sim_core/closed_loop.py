@@ -196,7 +196,24 @@ class ClosedLoop:
     def step_built(self) -> bool:
         """Whether a step now costs a step: eager, or compiled for this structure and batch in
         this process already (the first call of a compiled step builds it, seconds to minutes)."""
-        return not self.compiled or (self._step_key, self.batch) in _BUILT
+        return self.step_built_for(self.controller)
+
+    def step_built_for(self, controller: CCMModel | Controller) -> bool:
+        """``step_built``, were ``controller`` flown (a controller of another kind flies another step)."""
+        key = step_key(self.params, integrate_reference=self._integrate_reference, controller=controller)
+        return not self.compiled or (key, self.batch) in _BUILT
+
+    def build_step(self, controller: CCMModel | Controller | None = None) -> None:
+        """Build now the compiled step that this loop flies, or would fly with ``controller``,
+        unless it is built: seconds to minutes, so that no step of a run pays it. A throwaway
+        loop of the same structure takes the step; this one's run is untouched."""
+        controller = self.controller if controller is None else controller
+        if not self.step_built_for(controller):
+            structure = self.params.model_copy(update={"plant": None})  # the plant is the step's input
+            ClosedLoop(
+                structure, controller, trajectory=self.trajectory, batch=self.batch, seed=self.seed,
+                reference_mode=self.reference_mode, compile=True,
+            ).step()
 
     def set_ude(self, enabled: bool) -> None:
         self.ude_enabled = bool(enabled)
@@ -326,6 +343,8 @@ def controller_key(controller) -> tuple:
     """What a compiled step bakes in of its controller. A built-in kind's law is a function of the
     loop's parameters, its weights and gains the step's inputs or the parameters' own functions:
     one step serves every controller of that kind. Any other object gets a step of its own."""
+    if isinstance(controller, CCMModel):  # flown through the loop's CCMController
+        return ("ccm",)
     kind = getattr(controller, "kind", None)
     if kind in _BUILTIN_KINDS and type(controller).__module__.startswith("sim_core.controllers"):
         return (kind,)

@@ -2,18 +2,21 @@
 preset, the sha256 of every checkpoint it flew, the code version, and every command with the
 index of the step it took effect before. ``replay`` flies it again, bit for bit.
 
-Commands are scenario events (``sim_core.scenario.Event``); a live service records what it
-applied through ``apply_event`` the same way (``Recorder``). A recording is a JSON file, or an
-npz holding it beside the run's traces (``to_npz``), which ``slungsim replay`` compares with.
+Commands are scenario events (``sim_core.scenario.Event``); a headless run and the live service
+note what they applied through ``apply_event`` with the same ``Recorder``. A recording is a JSON
+file, or an npz holding it beside the run's traces (``to_npz``), which ``slungsim replay``
+compares with.
 """
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import os
 import subprocess
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
@@ -23,24 +26,20 @@ from pydantic import Field, ValidationError, model_validator
 from sim_core import assets
 from sim_core.params import error_line
 from sim_core.scenario import (
+    MAX_DURATION_S,
+    MAX_EVENTS,
     Event,
-    EventContext,
+    RecordedCheckpoint,
     ScenarioError,
-    SwapCheckpoint,
     Scenario,
     _Doc,
     build_loop,
+    checkpoint_names,
     fly,
 )
 
 FORMAT = "slungsim-recording"
 NPZ_KEY = "recording"  # the recording's JSON inside an npz of traces
-_SHA = Field(pattern=r"^[0-9a-f]{64}$")
-
-
-class RecordedCheckpoint(_Doc):
-    file: str = Field(min_length=1, max_length=255, description="file name in the models folder")
-    sha256: str = _SHA
 
 
 class Command(_Doc):
@@ -68,9 +67,7 @@ class Recording(_Doc):
     def _consistent(self):
         if self.seed != self.scenario.seed or self.preset != self.scenario.preset:
             raise ValueError("seed and preset must be the scenario's")
-        names = {"" if self.scenario.checkpoint is None else self.scenario.checkpoint}
-        names |= {c.event.name for c in self.commands if isinstance(c.event, SwapCheckpoint)}
-        missing = sorted(names - set(self.checkpoints))
+        missing = sorted(_flown(self.scenario, self.commands) - set(self.checkpoints))
         if missing:
             raise ValueError(f"checkpoints: no sha256 for {missing[0]!r}")
         steps = [c.step for c in self.commands]
@@ -79,6 +76,12 @@ class Recording(_Doc):
         return self
 
 
+def _flown(start: Scenario, commands) -> set[str]:
+    """The checkpoint names a run from ``start`` with ``commands`` flies."""
+    return checkpoint_names(start.model_construct(**{**dict(start), "events": [c.event for c in commands]}))
+
+
+@functools.cache  # a git call; the code does not change under a running process
 def code_version() -> str:
     """The package version, plus the git commit (and '+dirty') in a checkout."""
     try:
@@ -102,21 +105,67 @@ def code_version() -> str:
 
 
 class Recorder:
-    """Collects the commands of a run as they are applied: ``note(step, event)`` after each."""
+    """The record of a run as it flies: its start, the checkpoints it loaded (``files``, the run's
+    ``EventContext.files``, which grows with a live swap), and every command with the index of
+    the step it took effect before; ``note`` after each. ``record(steps)`` is a copy for a reader
+    in another thread. A record stops, and says why, past MAX_EVENTS commands or MAX_DURATION_S.
 
-    def __init__(self, scenario: Scenario, ctx: EventContext) -> None:
-        self.scenario, self.ctx = scenario, ctx
+    start: the run as it began; ``Record.recording`` fills in its duration and events.
+    """
+
+    def __init__(self, start: Scenario, files: dict[str, RecordedCheckpoint], *, dt: float, compiled: bool) -> None:
+        self.start, self.files, self.dt, self.compiled = start, files, dt, compiled
         self.commands: list[Command] = []
+        self.stopped: str | None = None
+        self._max_steps = int(MAX_DURATION_S / dt)
 
-    def note(self, step: int, event) -> None:
-        self.commands.append(Command(step=step, event=event))
+    def note(self, step: int, event: Event) -> None:
+        if self.stopped is None and len(self.commands) >= MAX_EVENTS:
+            self.stopped = f"the run applied more than {MAX_EVENTS} commands"
+        if self.stopped is None:
+            self.commands.append(Command.model_construct(step=step, event=event))
 
-    def recording(self, steps: int) -> Recording:
-        sc = self.scenario
+    def check_length(self, step: int) -> None:
+        if self.stopped is None and step > self._max_steps:
+            self.stopped = f"the run is longer than {MAX_DURATION_S:g} s"
+
+    def record(self, steps: int) -> Record:
+        return Record(self.start, dict(self.files), tuple(self.commands), steps, self.dt, self.compiled, self.stopped)
+
+
+@dataclass(frozen=True)
+class Record:
+    """A ``Recorder``'s record at one step boundary."""
+
+    start: Scenario
+    files: dict[str, RecordedCheckpoint]
+    commands: tuple[Command, ...]
+    steps: int
+    dt: float
+    compiled: bool  # the step kind that flew it
+    stopped: str | None  # why the record stopped (too long, too many commands); None: complete
+
+    def recording(self) -> Recording:
+        """The run as a ``Recording``: its scenario holds the timeline as flown (each event at
+        its step's time), its commands the same events at their step indices, its checkpoints
+        the files it flew."""
+        sc = Scenario.model_validate(
+            {
+                **self.start.model_dump(exclude={"duration", "events"}),
+                "duration": max(self.steps, 1) * self.dt,
+                "events": [c.event.model_copy(update={"at": c.step * self.dt}) for c in self.commands],
+            }
+        )
+        used = _flown(sc, self.commands)
         return Recording(
-            code_version=code_version(), seed=sc.seed, preset=sc.preset, steps=steps, scenario=sc,
-            checkpoints={k: RecordedCheckpoint(file=f, sha256=h) for k, (f, h) in self.ctx.files.items()},
-            commands=self.commands,
+            code_version=code_version(),
+            seed=sc.seed,
+            preset=sc.preset,
+            steps=self.steps,
+            scenario=sc,
+            checkpoints={k: f for k, f in self.files.items() if k in used},
+            commands=list(self.commands),
+            compiled=self.compiled,
         )
 
 
@@ -129,10 +178,10 @@ def record_scenario(
     dt = loop.params.dt
     n = int(round((sc.duration if duration is None else min(duration, sc.duration)) / dt))
     tr, log = fly(loop, ctx, n, sc.timeline(dt), progress=progress, label=sc.name or sc.trajectory)
-    rec = Recorder(sc, ctx)
+    rec = Recorder(sc, ctx.files, dt=dt, compiled=loop.compiled)
     for e in log:
         rec.note(e.step, e.event)
-    return tr, log, rec.recording(n).model_copy(update={"compiled": loop.compiled})
+    return tr, log, rec.record(n).recording()
 
 
 def to_npz(rec: Recording, traces: dict[str, np.ndarray]) -> bytes:

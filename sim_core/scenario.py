@@ -16,7 +16,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Literal, Union
+from typing import Annotated, Callable, Literal, Union
 
 import torch
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -210,38 +210,89 @@ def parse_scenario(text: str, *, source: str = "scenario", yaml_syntax: bool = T
         raise ScenarioError(f"{source}: {error_line(e)}") from None
 
 
+def named(sc: Scenario) -> list[tuple[tuple, Literal["checkpoint", "controller"], str | None]]:
+    """What a scenario flies by name, in document order: (where in the document, what, the name
+    or spec), a checkpoint None for the models folder's default. A run loads each before anything
+    flies (``build_loop``, the live service's planner), so that a bad name fails first, with its
+    place."""
+    out: list = [(("checkpoint",), "checkpoint", sc.checkpoint)]
+    if sc.controller is not None:
+        out.append((("controller",), "controller", sc.controller))
+    for k, ev in enumerate(sc.events):
+        if isinstance(ev, SwapCheckpoint):
+            out.append((("events", k, "name"), "checkpoint", ev.name))
+        elif isinstance(ev, SetController):
+            out.append((("events", k, "controller"), "controller", ev.controller))
+    return out
+
+
+def checkpoint_names(sc: Scenario) -> set[str]:
+    """The checkpoint names (keys of ``EventContext.models``; '' the default) a scenario flies:
+    its start's, its swaps' and its controllers' ``ccm:NAME``."""
+    from sim_core.controllers import parse_spec
+
+    out = set()
+    for _, what, name in named(sc):
+        if what == "checkpoint":
+            out.add(name or "")
+        elif (spec := parse_spec(name))[0] == "ccm" and spec[1] is not None:
+            out.add(spec[1])
+    return out
+
+
 # ----- applying events -----
+
+
+class RecordedCheckpoint(_Doc):
+    """A checkpoint as a run flew it: the file in the models folder and its bytes' sha256."""
+
+    file: str = Field(min_length=1, max_length=255, description="file name in the models folder")
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+
+
+def load_named(models_dir: Path, name: str | None):
+    """(CCMModel, RecordedCheckpoint) of a checkpoint name or path (None: the folder's default)."""
+    from sim_core.ccm.checkpoint import load_checkpoint
+
+    path = assets.checkpoint_path(name, models_dir)
+    model, info = load_checkpoint(path)
+    return model, RecordedCheckpoint(file=path.name, sha256=info["sha256"])
 
 
 @dataclass
 class EventContext:
-    """What events refer to by name: the ids of added disturbances and the loaded checkpoints."""
+    """What events refer to by name: the ids of added disturbances, the loaded checkpoints and
+    controllers, and the checkpoint whose N-CCM a ``ccm`` controller means (the start's, or the
+    last swap's).
+
+    load: name -> (CCMModel, RecordedCheckpoint) for a checkpoint not loaded yet; the live
+    service passes one that names files in its models folder only, and loads everything a run
+    names before it flies."""
 
     models_dir: Path | None = None
     ids: dict[str, int] = field(default_factory=dict)
     models: dict[str, object] = field(default_factory=dict)  # name -> CCMModel, loaded once
     controllers: dict[str, object] = field(default_factory=dict)  # spec -> Controller, built once
-    files: dict[str, tuple[str, str]] = field(default_factory=dict)  # name -> (file name, sha256)
+    files: dict[str, RecordedCheckpoint] = field(default_factory=dict)  # name -> the file flown
+    checkpoint: str | None = None
+    load: Callable[[str | None], tuple[object, RecordedCheckpoint]] | None = None
 
     def model(self, name: str | None):
         """The CCMModel a checkpoint name means (None: the folder's default), loaded once."""
         key = "" if name is None else name
         if key not in self.models:
-            from sim_core.ccm.checkpoint import load_checkpoint
-
-            path = assets.checkpoint_path(name, self.models_dir or assets.models_dir())
-            self.models[key], info = load_checkpoint(path)
-            self.files[key] = (path.name, info["sha256"])
+            load = self.load or (lambda n: load_named(self.models_dir or assets.models_dir(), n))
+            self.models[key], self.files[key] = load(name)
         return self.models[key]
 
-    def controller(self, spec: str | None, params: SimParams, checkpoint: str | None = None):
+    def controller(self, spec: str | None, params: SimParams):
         """The controller a spec means (None or ``ccm``: the N-CCM of ``checkpoint``), built once;
         an N-CCM's checkpoint is loaded through ``model``, so a recording names its file."""
         from sim_core.controllers import make_controller, parse_spec
 
         kind, arg = parse_spec(spec or "ccm")
         if kind == "ccm":
-            return self.model(arg if arg is not None else checkpoint)
+            return self.model(arg if arg is not None else self.checkpoint)
         if spec not in self.controllers:
             self.controllers[spec] = make_controller(spec, params=params, models_dir=self.models_dir)
         return self.controllers[spec]
@@ -267,6 +318,7 @@ def apply_event(loop, event, ctx: EventContext) -> str:
         return f"noise {'on' if event.enabled else 'off'}"
     if isinstance(event, SwapCheckpoint):
         loop.set_model(ctx.model(event.name))
+        ctx.checkpoint = event.name
         return f"checkpoint {event.name}"
     if isinstance(event, SetController):
         loop.set_controller(ctx.controller(event.controller, loop.params))
@@ -303,19 +355,16 @@ def build_loop(sc: Scenario, *, models_dir=None, compile: bool = False, params: 
     from sim_core.closed_loop import ClosedLoop
 
     p = params if params is not None else sc.params()
-    ctx = EventContext(models_dir=assets.models_dir(models_dir))
+    ctx = EventContext(models_dir=assets.models_dir(models_dir), checkpoint=sc.checkpoint)
     try:
-        ctx.model(sc.checkpoint)  # loaded whatever flies first: a recording names the default's file
-        model = ctx.controller(sc.controller, p, sc.checkpoint)
-        for ev in sc.events:
-            if isinstance(ev, SwapCheckpoint):
-                ctx.model(ev.name)
-            elif isinstance(ev, SetController):
-                ctx.controller(ev.controller, p)
+        # the start's checkpoint whatever flies first: a recording names the default's file
+        for _, what, name in named(sc):
+            ctx.model(name) if what == "checkpoint" else ctx.controller(name, p)
     except (FileNotFoundError, ValueError, RuntimeError) as e:
         raise ScenarioError(str(e).splitlines()[0]) from None
+    first = ctx.controller(sc.controller, p)
     try:
-        loop = ClosedLoop(p, model, trajectory=sc.trajectory, x0=initial_state(sc, p), seed=sc.seed, reference_mode=sc.reference, compile=compile)
+        loop = ClosedLoop(p, first, trajectory=sc.trajectory, x0=initial_state(sc, p), seed=sc.seed, reference_mode=sc.reference, compile=compile)
     except ValueError as e:
         raise ScenarioError(f"initial: {e}") from None
     loop.disturbances.noise_enabled = sc.noise
@@ -334,12 +383,32 @@ def run_scenario(
     return fly(loop, ctx, n, sc.timeline(dt), progress=progress, label=sc.name or sc.trajectory)
 
 
+class Timeline:
+    """(step index, event) pairs in the order they apply, and how far a run has come through them."""
+
+    def __init__(self, items) -> None:
+        self.items: list[tuple[int, Event]] = list(items)
+        self.applied = 0
+
+    @property
+    def next_step(self) -> int | None:
+        """The step index of the next event (None: none left)."""
+        return self.items[self.applied][0] if self.applied < len(self.items) else None
+
+    def due(self, i: int) -> list[Event]:
+        """The events to apply before step i that were not handed out yet."""
+        start = self.applied
+        while self.applied < len(self.items) and self.items[self.applied][0] <= i:
+            self.applied += 1
+        return [ev for _, ev in self.items[start : self.applied]]
+
+
 def fly(loop, ctx: EventContext, n: int, timeline: list[tuple[int, Event]], *, progress: bool = False, label: str = ""):
     """Step ``loop`` n times, applying each (step index, event) of ``timeline`` just before that
     step: (Traces, [LoggedEvent])."""
     from sim_core.traces import Traces
 
-    pending = [ie for ie in timeline if ie[0] < n]
+    pending = Timeline(ie for ie in timeline if ie[0] < n)
     log: list[LoggedEvent] = []
     tr = Traces(n, loop.batch)
     it = range(n)
@@ -347,11 +416,9 @@ def fly(loop, ctx: EventContext, n: int, timeline: list[tuple[int, Event]], *, p
         from tqdm import tqdm
 
         it = tqdm(it, desc=f"scenario {label}", unit="step", mininterval=0.5)
-    k = 0
     for i in it:
-        while k < len(pending) and pending[k][0] == i:
-            log.append(LoggedEvent(i, loop.state.t, pending[k][1], apply_event(loop, pending[k][1], ctx)))
-            k += 1
+        for ev in pending.due(i):
+            log.append(LoggedEvent(i, loop.state.t, ev, apply_event(loop, ev, ctx)))
         tr.append(loop.step())
     tr.alive = loop.state.alive.clone()
     tr.reason = list(loop.state.reason)

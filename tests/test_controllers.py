@@ -8,7 +8,7 @@ import pytest
 import torch
 
 import sim_core
-from sim_core import controllers, dynamics
+from sim_core import assets, controllers, dynamics
 from sim_core.campaign import run_campaign, spec
 from sim_core.controllers.geometric import GeometricController
 from sim_core.controllers.lqr import LQRController, hover_linearization
@@ -126,6 +126,29 @@ def test_scenario_switches_controller_mid_flight():
         Scenario.model_validate({"duration": 1.0, "controller": "nope"})
     with pytest.raises(ScenarioError):
         run_scenario(Scenario.model_validate({"duration": 1.0, "controller": "ccm:no_such_checkpoint"}))
+
+
+def test_a_switch_to_ccm_flies_the_checkpoint_in_effect_not_the_folders_default():
+    """``ccm`` means the N-CCM of the scenario's checkpoint, or of the last swap: not whatever
+    the models folder's default is."""
+    from sim_core.ccm.checkpoint import load_checkpoint
+    from sim_core.scenario import build_loop, fly
+
+    sc = Scenario.model_validate(
+        {
+            "duration": 0.3, "checkpoint": "acc2026_authors", "controller": "lqr",
+            "events": [{"at": 0.1, "action": "controller", "controller": "ccm"}],
+        }
+    )
+    loop, ctx = build_loop(sc)
+    assert isinstance(loop.controller, LQRController)
+    fly(loop, ctx, 30, sc.timeline(loop.params.dt))
+    authors, _ = load_checkpoint(assets.checkpoint_path("acc2026_authors"))
+    default, _ = load_checkpoint(assets.checkpoint_path(None))
+    flown = dict(loop.model.named_parameters())
+    same = [torch.equal(flown[k].double(), v.double()) for k, v in authors.named_parameters() if k.startswith("model_u")]
+    assert same and all(same)
+    assert not all(torch.equal(flown[k].double(), v.double()) for k, v in default.named_parameters() if k.startswith("model_u"))
 
 
 def test_user_controller_flies_in_a_campaign_arm_and_only_ccm_gets_the_bound():

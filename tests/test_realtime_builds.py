@@ -108,3 +108,19 @@ def test_a_scenario_that_needs_a_build_is_accepted_paused_and_flown_when_ready(s
         # the same request again finds the step built: done at once
         r, s = timed(c, "POST", "/scenario", json=doc)
         assert r.status_code == 200 and s < ANSWER_S, r.text
+
+
+def test_a_scenario_of_another_controller_builds_its_step_first(svc):
+    """A controller of another kind flies another compiled step: the scenario waits for it, paused,
+    and flies that controller from its start."""
+    doc = {"name": "lqr-hover", "trajectory": "hover", "seed": 0, "duration": 5, "controller": "lqr"}
+    with httpx.Client(base_url=svc.api_url, timeout=30.0) as c:
+        r, s = timed(c, "POST", "/scenario", json=doc)
+        assert r.status_code == 202 and s < ANSWER_S, r.text
+        wait_until(lambda: c.get("/state").json()["build"]["state"] != "building", timeout=600, what="the build", every=0.5)
+        st = c.get("/state").json()
+        assert st["build"]["state"] == "done", st["build"]
+        assert st["controller"] == "lqr" and st["scenario"]["name"] == "lqr-hover"
+        t, missed = st["t"], st["missed_deadlines"]
+        st = wait_until(lambda: (s := c.get("/state").json())["t"] > t + 1.0 and s, timeout=10, what="the scenario flying")
+        assert st["missed_deadlines"] - missed <= 2, st

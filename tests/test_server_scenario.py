@@ -185,7 +185,7 @@ def test_disturbance_ids_never_name_an_item_of_a_later_run(fresh):
 
 
 def test_a_recording_past_its_limit_is_refused_with_the_reason(fresh, runner):
-    runner.call(lambda: setattr(runner._live, "stopped", f"the run applied more than {MAX_EVENTS} commands"))
+    runner.call(lambda: setattr(runner._live.recorder, "stopped", f"the run applied more than {MAX_EVENTS} commands"))
     r = fresh.get("/recording")
     assert r.status_code == 409 and "more than 10000 commands" in detail(r) and "reset" in detail(r)
     assert any("no recording of this run" in w for w in fresh.get("/state").json()["warnings"])
@@ -194,14 +194,14 @@ def test_a_recording_past_its_limit_is_refused_with_the_reason(fresh, runner):
 
 
 def test_the_command_limit_stops_the_record_not_the_run(fresh, runner):  # fresh: a run whose record has room
-    live = runner.call(lambda: runner._live)
+    rec = runner.call(lambda: runner._live.recorder)
     loop = runner.loop
-    assert live.stopped is None
-    for _ in range(MAX_EVENTS - len(live.commands)):
-        live._note(0, SetUDE(at=0, enabled=True))
-    assert live.stopped is None
-    live._note(0, SetUDE(at=0, enabled=True))
-    assert live.stopped and len(live.commands) == MAX_EVENTS and loop is runner.loop
+    assert rec.stopped is None
+    for _ in range(MAX_EVENTS - len(rec.commands)):
+        rec.note(0, SetUDE(at=0, enabled=True))
+    assert rec.stopped is None
+    rec.note(0, SetUDE(at=0, enabled=True))
+    assert rec.stopped and len(rec.commands) == MAX_EVENTS and loop is runner.loop
 
 
 # ----- POST /scenario, GET /scenarios -----
@@ -245,6 +245,44 @@ def test_a_scenario_flown_live_is_the_scenario_flown_headless(fresh, runner, mod
     # resume flies on past the end, without a timeline
     fresh.post("/resume").raise_for_status()
     wait_until(lambda: fresh.get("/state").json()["t"] > 0.7, timeout=60, what="flight past the end")
+
+
+SWITCH = """
+name: switch
+trajectory: figure8
+duration: 0.6
+seed: 5
+checkpoint: acc2026_authors
+controller: lqr
+events:
+  - {at: 0.2, action: controller, controller: geometric}
+  - {at: 0.3, action: add, name: push, disturbance: {kind: force, force: [0, 2, 0], duration_s: 0.1}}
+  - {at: 0.4, action: controller, controller: ccm}
+"""
+
+
+def test_a_scenario_flies_its_controllers_live_as_headless(fresh, runner, models, tmp_path):
+    """The scenario's first controller flies from its start, and each switch at its step; the
+    live run, the headless run and the replay of the live recording are the same run."""
+    sc = parse_scenario(SWITCH)
+    r = fresh.post("/scenario", json=json.loads(sc.model_dump_json()))
+    assert r.status_code == 200, r.text
+    assert r.json()["controller"] == "lqr" and r.json()["checkpoint"]["name"] == ckpt.FALLBACK_NAME
+    s = wait_until(lambda: (s := fresh.get("/state").json())["scenario"]["finished"] and s, timeout=300, what="the scenario's end", every=0.02)
+    assert s["controller"] == "ccm" and s["checkpoint"]["name"] == ckpt.FALLBACK_NAME
+    tr, _ = run_scenario(sc, models_dir=models)
+    live = live_x(fresh)
+    assert float(np.abs(tr.to_npz_dict()["x"] - live).max()) == 0.0
+    rec = load_recording(_write(tmp_path / "switch.json", fresh.get("/recording", params={"format": "json"}).content))
+    assert rec.scenario.controller == "lqr" and [c.event.action for c in rec.commands] == ["controller", "add", "controller"]
+    assert float(np.abs(replay(rec, models_dir=models)[0].to_npz_dict()["x"] - live).max()) == 0.0
+    # not vacuous: the N-CCM from the start flies another run
+    ccm = run_scenario(sc.model_copy(update={"controller": None, "events": sc.events[1:2]}), models_dir=models)[0]
+    assert float(np.abs(ccm.to_npz_dict()["x"] - live).max()) > 1e-4
+    # a reset flies on with what flies, and records it
+    fresh.post("/scenario", json={"duration": 0.05, "controller": "geometric"}).raise_for_status()
+    assert fresh.post("/reset", json={}).json()["controller"] == "geometric"
+    assert fresh.get("/recording", params={"format": "json"}).json()["scenario"]["controller"] == "geometric"
 
 
 @pytest.mark.slow
@@ -316,6 +354,11 @@ def _doc(**extra) -> dict:
         (_doc(checkpoint="../../etc/passwd"), 422, "outside models/"),
         (_doc(checkpoint="no_such_net"), 404, "no checkpoint 'no_such_net.pt'"),
         (_doc(events=[{"at": 1, "action": "checkpoint", "name": "nope"}]), 404, "nope"),
+        (_doc(controller="ccm:../../etc/passwd"), 422, "outside models/"),
+        (_doc(controller="ccm:/etc/passwd"), 422, "controller"),
+        (_doc(events=[{"at": 1, "action": "controller", "controller": "ccm:/tmp/x.pt"}]), 422, "events"),
+        (_doc(controller="ccm:no_such_net"), 404, "no checkpoint 'no_such_net.pt'"),
+        (_doc(controller="pid"), 422, "unknown controller"),
         ({"name": "no_such_scenario"}, 404, "wind_ramp"),
         ({"name": "../wind_ramp"}, 422, "name"),
         ([1, 2], 422, "a scenario document"),

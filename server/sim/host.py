@@ -74,9 +74,8 @@ def _compiled_loop(params, model, trajectory: str, warnings: list[str]) -> Close
     a warning) if the build fails."""
     try:
         loop = ClosedLoop(params, model, trajectory=trajectory, compile=True)
-        loop.step()
-        loop.reset()
-        prepare(loop, attitude=not params.attitude.enabled).step()
+        loop.build_step()
+        prepare(loop, attitude=not params.attitude.enabled).build_step()
         return loop
     except Exception as e:  # noqa: BLE001 - any build failure: fly the eager step instead
         first = (str(e).strip().splitlines() or [type(e).__name__])[0][:200]

@@ -10,34 +10,33 @@ thread owns the ``LiveRun`` (``Runner``); readers get a ``RunRecord`` copy and m
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Iterator, Literal, Sequence
 
 import torch
 
 from sim_core.closed_loop import ClosedLoop
+from sim_core.controllers import parse_spec
 from sim_core.disturbance import Disturbance
 from sim_core.params import PlantParams
-from sim_core.recording import Command, RecordedCheckpoint, Recording, code_version
+from sim_core.recording import Recorder
 from sim_core.scenario import (
-    MAX_DURATION_S,
-    MAX_EVENTS,
     AddDisturbance,
     Event,
     EventContext,
     InitialState,
+    RecordedCheckpoint,
     RemoveDisturbance,
     Scenario,
+    SetController,
     SetUDE,
     SwapCheckpoint,
+    Timeline,
     apply_event,
 )
 
 if TYPE_CHECKING:
     from server.contract import CheckpointInfo
-
-_code_version = functools.cache(code_version)  # a git call; the code does not change under a running service
 
 
 @dataclass
@@ -53,49 +52,15 @@ class RunPlan:
     plant: PlantParams | None | Literal["keep"] = "keep"  # the current loop's new plant (None: the model)
     ude: bool | None = None  # None: as it is
     noise: bool = True  # the preset's noise
-    checkpoint: str | None = None  # key in ctx of the controller to start with; None: the flown one
+    checkpoint: str | None = None  # key in ctx of the N-CCM to start with; None: the flown one
+    controller: str | None = None  # the controller to start with, as ``sim_core.controllers`` names it; None: that N-CCM
     ctx: EventContext = field(default_factory=EventContext)
+    flies: list = field(default_factory=list)  # every controller the run flies, its first one first
     infos: dict[str, CheckpointInfo] = field(default_factory=dict)  # ctx key -> what /state shows
     timeline: list[tuple[int, Event]] = field(default_factory=list)  # (step index, event)
     steps: int | None = None  # a scenario's length in steps; None: a free run
     name: str = "live"
     description: str = ""
-
-
-@dataclass(frozen=True)
-class RunRecord:
-    """A copy of the run's record at one step boundary."""
-
-    header: Scenario  # the start; its duration and events are filled in by ``recording``
-    files: dict[str, tuple[str, str]]  # checkpoint key -> (file name, sha256)
-    commands: tuple[tuple[int, Event], ...]
-    steps: int
-    dt: float
-    compiled: bool  # the step kind that flew it
-    stopped: str | None  # why the record stopped (too long, too many commands); None: complete
-
-    def recording(self) -> Recording:
-        """The run as a ``Recording``: its scenario holds the timeline as flown (each event at
-        its step's time), its commands the same events at their step indices."""
-        sc = Scenario.model_validate(
-            {
-                **self.header.model_dump(exclude={"duration", "events"}),
-                "duration": max(self.steps, 1) * self.dt,
-                "events": [ev.model_copy(update={"at": i * self.dt}) for i, ev in self.commands],
-            }
-        )
-        used = {"" if sc.checkpoint is None else sc.checkpoint}
-        used |= {ev.name for _, ev in self.commands if isinstance(ev, SwapCheckpoint)}
-        return Recording(
-            code_version=_code_version(),
-            seed=sc.seed,
-            preset=sc.preset,
-            steps=self.steps,
-            scenario=sc,
-            checkpoints={k: RecordedCheckpoint(file=f, sha256=h) for k, (f, h) in self.files.items() if k in used},
-            commands=[Command(step=i, event=ev) for i, ev in self.commands],
-            compiled=self.compiled,
-        )
 
 
 class LiveRun:
@@ -115,14 +80,16 @@ class LiveRun:
         key: str,
         api_ids: Iterator[int],
         *,
+        controller: str | None = None,
         timeline: Sequence[tuple[int, Event]] = (),
         steps: int | None = None,
         name: str = "live",
         description: str = "",
     ) -> None:
         self.ctx, self.infos = ctx, infos
-        self.checkpoint = infos[key]
-        self.header = Scenario(
+        self.checkpoint = infos[key]  # the N-CCM's weights: flown, or flown again by a ``ccm`` switch
+        self.controller = controller  # the controller flown, by name; None: that N-CCM
+        start = Scenario(
             name=name,
             description=description,
             trajectory=loop.trajectory,
@@ -130,44 +97,33 @@ class LiveRun:
             seed=loop.seed,
             duration=loop.params.dt,
             checkpoint=key or None,
+            controller=controller,
             ude=loop.ude_enabled,
             noise=loop.disturbances.noise_enabled,
             reference=loop.reference_mode,
             initial=InitialState(x0=tuple(loop.state.x[0].tolist())),
             plant=loop.params.plant,
         )
-        self.dt, self.compiled = loop.params.dt, loop.compiled
-        self.timeline = list(timeline)
+        self.dt = loop.params.dt
+        self.recorder = Recorder(start, ctx.files, dt=self.dt, compiled=loop.compiled)
+        self.timeline = Timeline(timeline)
         self.end_step = steps
         self.finished = False
-        self.applied = 0  # timeline events applied
         self.last: str | None = None  # the last timeline event applied, in words
-        self.commands: list[tuple[int, Event]] = []
-        self.stopped: str | None = None
-        self._next = 0
-        self._max_steps = int(MAX_DURATION_S / self.dt)
         self._api_ids = api_ids
         self.api_of: dict[int, int] = {}  # the loop's item id -> API id
         self._shown: dict[int, Disturbance] = {}  # the loop's item id -> its published copy
         self._names: dict[int, str] = {}  # API id -> event name
-        self._taken = {ev.name for _, ev in self.timeline if isinstance(ev, AddDisturbance)}
+        self._taken = {ev.name for _, ev in self.timeline.items if isinstance(ev, AddDisturbance)}
         self._fresh = 0
         self._preloaded = set(ctx.models)  # the timeline's checkpoints, kept until the run ends
 
     # ----- the scenario's timeline -----
 
-    @property
-    def next_step(self) -> int | None:
-        """The step index of the next timeline event (None: none left)."""
-        return self.timeline[self._next][0] if self._next < len(self.timeline) else None
-
     def apply_due(self, loop: ClosedLoop) -> None:
         """Apply the timeline's events for the step the loop is about to take."""
-        i = loop.state.i
-        while self._next < len(self.timeline) and self.timeline[self._next][0] <= i:
-            self.last = self.apply(loop, self.timeline[self._next][1])
-            self._next += 1
-            self.applied += 1
+        for event in self.timeline.due(loop.state.i):
+            self.last = self.apply(loop, event)
 
     # ----- changes, each applied as an event and noted -----
 
@@ -182,8 +138,13 @@ class LiveRun:
         if isinstance(event, AddDisturbance):
             self._register(event.name)
         elif isinstance(event, SwapCheckpoint):
-            self.checkpoint = self.infos[event.name]
-        self._note(loop.state.i, event)
+            self.checkpoint, self.controller = self.infos[event.name], None
+        elif isinstance(event, SetController):
+            kind, arg = parse_spec(event.controller)
+            self.controller = None if event.controller == "ccm" else event.controller
+            if kind == "ccm":
+                self.checkpoint = self.infos[arg if arg is not None else self.ctx.checkpoint or ""]
+        self.recorder.note(loop.state.i, event)
         return what
 
     def add(self, loop: ClosedLoop, item: Disturbance) -> int:
@@ -192,7 +153,7 @@ class LiveRun:
             self._fresh += 1
         event = AddDisturbance(at=loop.state.t, name=name, disturbance=item)
         apply_event(loop, event, self.ctx)
-        self._note(loop.state.i, event)
+        self.recorder.note(loop.state.i, event)
         return self._register(name)
 
     def _register(self, name: str) -> int:
@@ -222,10 +183,10 @@ class LiveRun:
         """Fly ``model`` from now on. A name already flown with other bytes (a replaced file, an
         upload under the same name) gets a key of its own, so the record keeps both sha256."""
         key, n = info.name, 2
-        while key in self.ctx.files and self.ctx.files[key][1] != info.sha256:
+        while key in self.ctx.files and self.ctx.files[key].sha256 != info.sha256:
             key, n = f"{info.name}#{n}", n + 1
         self.ctx.models[key] = model
-        self.ctx.files[key] = (info.name, info.sha256)
+        self.ctx.files[key] = RecordedCheckpoint(file=info.name, sha256=info.sha256)
         self.infos[key] = info
         self.apply(loop, SwapCheckpoint(at=loop.state.t, name=key))
         if key not in self._preloaded:  # flown (its weights copied into the loop): the record needs only its sha256
@@ -244,20 +205,10 @@ class LiveRun:
                 self._shown[i] = type(d).model_construct(**{k: getattr(d, k) for k in type(d).model_fields})
         return tuple((self.api_of[i], self._shown[i]) for i in items)
 
-    # ----- the record -----
-
-    def _note(self, step: int, event: Event) -> None:
-        if self.stopped is None and len(self.commands) >= MAX_EVENTS:
-            self.stopped = f"the run applied more than {MAX_EVENTS} commands"
-        if self.stopped is None:
-            self.commands.append((step, event))
-
-    def check_length(self, step: int) -> None:
-        if self.stopped is None and step > self._max_steps:
-            self.stopped = f"the run is longer than {MAX_DURATION_S:g} s"
-
-    def record(self, steps: int) -> RunRecord:
-        return RunRecord(self.header, dict(self.ctx.files), tuple(self.commands), steps, self.dt, self.compiled, self.stopped)
+    @property
+    def flying(self) -> str:
+        """The controller flown, as a spec: ``ccm`` for the N-CCM of ``checkpoint``."""
+        return self.controller or "ccm"
 
 
 def plant_overrides(loop: ClosedLoop) -> dict[str, dict]:

@@ -1,7 +1,8 @@
 """Turning a scenario document, a shipped name or a recording into a ``RunPlan`` for the runner
 (the sim process): every checkpoint it names loaded from the models folder (plain file names
-only) and, for a recording, checked by sha256; a loop of its own when its preset or reference is
-not the flown one."""
+only) and, for a recording, checked by sha256; every controller it names designed; a loop of
+its own when its preset or reference is not the flown one. Nothing is loaded or designed later,
+in the sim thread."""
 
 from __future__ import annotations
 
@@ -10,10 +11,11 @@ from typing import TYPE_CHECKING
 
 from sim_core.ccm.checkpoint import CheckpointError
 from sim_core.closed_loop import ClosedLoop, check_initial_state
+from sim_core.controllers import parse_spec
 from sim_core.params import preset, with_plant
 from sim_core.recording import Recording
 from sim_core.reference import ReferenceStream
-from sim_core.scenario import Scenario, SwapCheckpoint, initial_state
+from sim_core.scenario import RecordedCheckpoint, Scenario, initial_state, named
 
 from server import checkpoints as ckpt
 from server.scenarios import PlanError, ShippedName, shipped
@@ -21,6 +23,8 @@ from server.sim.liverun import RunPlan
 
 if TYPE_CHECKING:
     from server.sim.runner import Runner
+
+BUILT_IN = ("ccm", "lqr", "geometric")
 
 
 def plan(doc: Scenario | ShippedName | Recording, runner: Runner, models_dir: Path) -> RunPlan:
@@ -39,7 +43,7 @@ def plan(doc: Scenario | ShippedName | Recording, runner: Runner, models_dir: Pa
 
 def plan_scenario(sc: Scenario, runner: Runner, models_dir: Path) -> RunPlan:
     """A scenario document: its events at their steps, paused at its duration."""
-    p, dt = _plan(sc, runner, models_dir, _named(sc), pinned=None)
+    p, dt = _plan(sc, runner, models_dir, pinned=None)
     p.steps = int(round(sc.duration / dt))
     p.timeline = sc.timeline(dt)
     return p
@@ -48,42 +52,41 @@ def plan_scenario(sc: Scenario, runner: Runner, models_dir: Path) -> RunPlan:
 def plan_recording(rec: Recording, runner: Runner, models_dir: Path) -> RunPlan:
     """A recording: its commands at their steps, for the steps it flew, on the very checkpoints
     it flew (by sha256)."""
-    named = [(("checkpoints", key, "file"), key) for key in rec.checkpoints]
-    p, _ = _plan(rec.scenario, runner, models_dir, named, pinned=rec)
+    p, _ = _plan(rec.scenario, runner, models_dir, pinned=rec)
     p.steps = rec.steps
     p.timeline = [(c.step, c.event) for c in rec.commands]
     return p
 
 
-def _named(sc: Scenario) -> list[tuple[tuple, str]]:
-    """(where, ctx key) of every checkpoint a scenario names ('' the models folder's default)."""
-    out = [(("checkpoint",), sc.checkpoint or "")]
-    out += [(("events", k, "name"), ev.name) for k, ev in enumerate(sc.events) if isinstance(ev, SwapCheckpoint)]
-    return out
-
-
-def _plan(sc: Scenario, runner: Runner, models_dir: Path, named, *, pinned: Recording | None) -> tuple[RunPlan, float]:
+def _plan(sc: Scenario, runner: Runner, models_dir: Path, *, pinned: Recording | None) -> tuple[RunPlan, float]:
     out = RunPlan(trajectory=sc.trajectory, seed=sc.seed, noise=sc.noise, name=sc.name or "scenario", description=sc.description)
-    for loc, key in named:
-        if key in out.ctx.models:
+    out.checkpoint, out.controller = sc.checkpoint or "", sc.controller
+    params = with_plant(preset(sc.preset), sc.plant)  # the UDE switch is the run's input, not its structure
+    ctx = out.ctx
+    ctx.checkpoint = out.checkpoint
+    if pinned is not None:
+        for key in pinned.checkpoints:
+            _pinned(out, models_dir, pinned, key)
+    for loc, what, name in named(sc):  # a recording's scenario holds its commands as flown
+        if what == "checkpoint":
+            if (name or "") not in ctx.models:
+                _checkpoint(out, models_dir, name or "", name or ckpt.default_name(models_dir)[0], loc)
             continue
-        if pinned is not None:
-            need, label = pinned.checkpoints[key], key or "the default checkpoint"
-            try:
-                model, info = _load(models_dir, need.file, loc)
-            except PlanError as e:
-                why = f"models/ has no {need.file}" if e.status == 404 else str(e)
-                raise PlanError(f"the recording needs {label!r} ({need.file}, sha256 {need.sha256}); {why}", status=e.status, loc=e.loc) from None
-            if info.sha256 != need.sha256:
-                raise PlanError(
-                    f"the recording needs {label!r} ({need.file}) with sha256 {need.sha256}; models/{info.name} has sha256 {info.sha256}",
-                    status=404,
-                )
+        try:
+            kind, arg = parse_spec(name)
+        except ValueError as e:
+            raise PlanError(str(e), loc=loc) from None
+        if kind == "ccm":
+            if arg is not None and arg not in ctx.models:
+                _checkpoint(out, models_dir, arg, arg, loc)
+        elif kind not in BUILT_IN:
+            raise PlanError(f"controller {name!r}: the live service flies the built-in kinds only ({', '.join(BUILT_IN)})", loc=loc)
         else:
-            model, info = _load(models_dir, key or ckpt.default_name(models_dir)[0], loc)
-        out.ctx.models[key], out.ctx.files[key], out.infos[key] = model, (info.name, info.sha256), info
-    out.checkpoint = sc.checkpoint or ""
-    params = with_plant(preset(sc.preset), sc.plant)
+            ctx.controller(name, params)  # designed here, not in the sim thread
+    ctx.load = _loaded_only
+    # what flies, from the start and after each switch: the steps a compiled run needs built
+    out.flies = [ctx.controller(sc.controller, params)]
+    out.flies += [ctx.model(n) if w == "checkpoint" else ctx.controller(n, params) for loc, w, n in named(sc) if loc[0] == "events"]
     out.ude = params.ude.enabled if sc.ude is None else sc.ude
     out.x0 = initial_state(sc, params)
     cur = runner.loop
@@ -97,14 +100,38 @@ def _plan(sc: Scenario, runner: Runner, models_dir: Path, named, *, pinned: Reco
             out.plant = params.plant
     else:
         try:
-            # its compiled step, if the process has none for it yet, is built by the runner (``Runner.fly``)
+            # its compiled steps, if the process has none for them yet, are built by the runner (``Runner.fly``)
             out.loop = ClosedLoop(
-                params, out.ctx.models[out.checkpoint], trajectory=sc.trajectory, x0=out.x0, seed=sc.seed,
+                params, ctx.controller(sc.controller, params), trajectory=sc.trajectory, x0=out.x0, seed=sc.seed,
                 reference_mode=sc.reference, compile=cur.compiled,
             )
         except ValueError as e:
             raise PlanError(str(e), loc=("initial",) if sc.initial is not None else ("plant",)) from None
     return out, params.dt
+
+
+def _checkpoint(out: RunPlan, models_dir: Path, key: str, name: str, loc: tuple) -> None:
+    model, info = _load(models_dir, name, loc)
+    out.ctx.models[key], out.ctx.files[key], out.infos[key] = model, RecordedCheckpoint(file=info.name, sha256=info.sha256), info
+
+
+def _pinned(out: RunPlan, models_dir: Path, rec: Recording, key: str) -> None:
+    need, label = rec.checkpoints[key], key or "the default checkpoint"
+    try:
+        _checkpoint(out, models_dir, key, need.file, ("checkpoints", key, "file"))
+    except PlanError as e:
+        why = f"models/ has no {need.file}" if e.status == 404 else str(e)
+        raise PlanError(f"the recording needs {label!r} ({need.file}, sha256 {need.sha256}); {why}", status=e.status, loc=e.loc) from None
+    if out.infos[key].sha256 != need.sha256:
+        raise PlanError(
+            f"the recording needs {label!r} ({need.file}) with sha256 {need.sha256}; models/{out.infos[key].name} has sha256 {out.infos[key].sha256}",
+            status=404,
+        )
+
+
+def _loaded_only(name):
+    """A run loads nothing in the sim thread: everything it names was loaded by its plan."""
+    raise LookupError(f"checkpoint {name!r} was not loaded with the run's plan")
 
 
 def _load(models_dir: Path, name: str, loc: tuple):

@@ -25,6 +25,8 @@ from sim_core.closed_loop import ClosedLoop
 from sim_core.controllers import CCMController, Controller, make_controller
 from sim_core.disturbance import Disturbance, DisturbanceSet
 from sim_core.params import PhysicalParams, PlantParams
+from sim_core.recording import Record
+from sim_core.scenario import RecordedCheckpoint
 from sim_core.traces import CERTIFICATE_SIGNALS, Traces
 from sim_core.twin import Lockstep, fork, prepare
 
@@ -48,7 +50,7 @@ from server.contract import (
     TwinInfo,
 )
 from server.rings import copy_rows, scenario0
-from server.sim.liverun import LiveRun, RunPlan, RunRecord, plant_overrides
+from server.sim.liverun import LiveRun, RunPlan, plant_overrides
 from server.sim.monitor import LiveMonitor, Watched
 from server.priority import DUTY_CHECK_STEPS, FIFO_MAX_DUTY, FIFO_RETURN_DUTY, ask_realtime, check_priority, drop_realtime
 
@@ -141,7 +143,7 @@ class Runner:
         self._build_lock = threading.Lock()
         self._build: tuple[str, float, float | None, str | None] | None = None  # what, start, end, error
         plan = RunPlan(infos={checkpoint.name: checkpoint})
-        plan.ctx.files[checkpoint.name] = (checkpoint.name, checkpoint.sha256)
+        plan.ctx.files[checkpoint.name] = RecordedCheckpoint(file=checkpoint.name, sha256=checkpoint.sha256)
         self.changed = threading.Event()  # set at each publish: a reader in another process follows it
         self._live: LiveRun = self._begin(plan, checkpoint.name)
         self.latest = self._publish()
@@ -324,7 +326,8 @@ class Runner:
             if key is None:  # the flown controller goes on, under its own name
                 info = self._live.checkpoint
                 key = info.name
-                plan.ctx.files.setdefault(key, (info.name, info.sha256))
+                plan.ctx.files.setdefault(key, RecordedCheckpoint(file=info.name, sha256=info.sha256))
+                plan.controller = plan.controller or self._live.controller
                 plan.infos.setdefault(key, info)
             self._live = self._begin(plan, key)
             self._watch(self._live)
@@ -351,16 +354,23 @@ class Runner:
         if self._planner is None:
             raise LookupError("this runner was made without a scenario planner")
         plan = self._planner(doc, self, models_dir)
-        if plan.loop is not None and not plan.loop.step_built:
-            p = plan.loop.params
-            what = f"scenario {plan.name!r} (preset {p.preset}, reference {plan.loop.reference_mode})"
-            return self._build_then(what, plan.loop, lambda was_paused: self._start_run(plan))
+        loop = plan.loop or self._loop
+        unbuilt = [c for c in plan.flies if not loop.step_built_for(c)]
+        if unbuilt:
+            p = loop.params
+            what = f"scenario {plan.name!r} (preset {p.preset}, reference {loop.reference_mode})"
+
+            def build() -> None:
+                for c in unbuilt:
+                    loop.build_step(c)
+
+            return self._build_then(what, build, lambda was_paused: self._start_run(plan))
         self.start_run(plan)
         return None
 
-    def _build_then(self, what: str, loop: ClosedLoop, then: Callable[[bool], Any]) -> Building:
-        """Build loop's compiled step in a thread of its own, the run paused meanwhile, then call
-        then(whether the run was paused before). A compiled build holds the GIL for seconds, in stretches that no switch interval breaks
+    def _build_then(self, what: str, build: Callable[[], None], then: Callable[[bool], Any]) -> Building:
+        """Call build() (``ClosedLoop.build_step``) in a thread of its own, the run paused
+        meanwhile, then then(whether the run was paused before). A compiled build holds the GIL for seconds, in stretches that no switch interval breaks
         up: a sim thread stepping beside it misses deadlines by the score, so the run waits, paused,
         instead. Conflict while another build runs."""
         with self._build_lock:
@@ -369,10 +379,10 @@ class Runner:
             self._build = (what, time.perf_counter(), None, None)
         was_paused = self.call(self._pause_for_build)
 
-        def build() -> None:
+        def run() -> None:
             error = None
             try:
-                loop.step()  # the build; the run's start resets the loop
+                build()
                 then(was_paused)
             except Exception as e:  # noqa: BLE001 - reported in /state, the run goes on as it was
                 error = f"{type(e).__name__}: {str(e)[:300]}"
@@ -388,7 +398,7 @@ class Runner:
             except LoopNotRunning:
                 pass
 
-        threading.Thread(target=build, name="slungsim-build", daemon=True).start()
+        threading.Thread(target=run, name="slungsim-build", daemon=True).start()
         return Building(building=what)
 
     def _pause_for_build(self) -> bool:
@@ -422,8 +432,9 @@ class Runner:
         loop.disturbances = DisturbanceSet(d.base, d.physical, d.drag, seed=loop.seed)
         loop.disturbances.noise_enabled = plan.noise
         loop.set_ude(ude)
-        if plan.checkpoint is not None:
-            loop.set_model(plan.ctx.models[key])
+        plan.ctx.checkpoint = key  # the N-CCM a ``ccm`` controller means
+        if plan.checkpoint is not None:  # a scenario's start; a reset flies on with what flies
+            loop.set_controller(plan.ctx.controller(plan.controller, loop.params))
         if loop is not old:
             self._loop = loop
             self._clock.period = loop.params.dt / self._speed
@@ -433,7 +444,7 @@ class Runner:
                     self._twin_traces = None
                 self._twin_id += 1
         live = LiveRun(
-            loop, plan.ctx, plan.infos, key, self._api_ids,
+            loop, plan.ctx, plan.infos, key, self._api_ids, controller=plan.controller,
             timeline=[ie for ie in plan.timeline if plan.steps is None or ie[0] < plan.steps],
             steps=plan.steps, name=plan.name, description=plan.description,
         )
@@ -443,8 +454,8 @@ class Runner:
 
     def _scenario_status(self, live: LiveRun) -> ScenarioStatus:
         return ScenarioStatus(
-            name=live.header.name, duration=live.end_step * live.dt, events=len(live.timeline),
-            applied=live.applied, last=live.last, finished=live.finished,
+            name=live.recorder.start.name, duration=live.end_step * live.dt, events=len(live.timeline.items),
+            applied=live.timeline.applied, last=live.last, finished=live.finished,
         )
 
     def add_disturbance(self, item: Disturbance) -> int:
@@ -504,7 +515,7 @@ class Runner:
         sha = live.checkpoint.sha256
         if self._monitor is None or sha == self._watched_sha:
             return
-        model = next((m for k, m in live.ctx.models.items() if live.ctx.files.get(k, (None, None))[1] == sha), None)
+        model = next((m for k, m in live.ctx.models.items() if k in live.ctx.files and live.ctx.files[k].sha256 == sha), None)
         if model is not None:
             self._monitor.use(self._monitor.prepare(model))
             self._watched_sha = sha
@@ -515,16 +526,16 @@ class Runner:
         preparing a run; only the sim thread changes it."""
         return self._loop
 
-    def recording(self) -> tuple[RunRecord, dict[str, np.ndarray]]:
+    def recording(self) -> tuple[Record, dict[str, np.ndarray]]:
         """The run's record and its traces (scenario 0: t (N,), each signal (N, *shape)), both up
         to the same step. The rows are copied a few at a time, so the sim thread never waits
         long for the ring; a ring that dropped the oldest rows gives the ones it holds."""
         rec, store = self.record()
         return rec, copy_rows(store, self._trace_lock, rec.steps)
 
-    def record(self) -> tuple[RunRecord, Traces]:
+    def record(self) -> tuple[Record, Traces]:
         """The run's record at the next step boundary, and the ring its rows are in."""
-        return self.call(lambda: (self._live.record(self._loop.state.i), self._traces))
+        return self.call(lambda: (self._live.recorder.record(self._loop.state.i), self._traces))
 
     def fork_twin(
         self,
@@ -588,7 +599,7 @@ class Runner:
 
         if not prepared.step_built:
             label = ", ".join(f"{k} {'on' if v is True else 'off' if v is False else v}" for k, v in variant.items())
-            return self._build_then(f"twin ({label})", prepared, lambda was_paused: self.call(lambda: do(resume=not was_paused)))
+            return self._build_then(f"twin ({label})", prepared.build_step, lambda was_paused: self.call(lambda: do(resume=not was_paused)))
         return self.call(do)
 
     def end_twin(self) -> bool:
@@ -644,7 +655,7 @@ class Runner:
         twin_rec = None
         live = self._live
         try:
-            if live.next_step is not None and live.next_step <= self._loop.state.i:
+            if (due_at := live.timeline.next_step) is not None and due_at <= self._loop.state.i:
                 live.apply_due(self._loop)
                 self._watch(live)
                 self._scenario = self._scenario_status(live)
@@ -661,7 +672,7 @@ class Runner:
             self._traces.append(rec)
             if twin_rec is not None:
                 self._twin_traces.append(twin_rec)
-            if self._monitor is not None:
+            if self._monitor is not None and isinstance(self._loop.controller, CCMController):  # the N-CCM's certificate
                 self._monitor.offer(self._loop, rec, self._traces, self._clock.period)
         t1 = time.perf_counter()
         c = self._clock
@@ -679,7 +690,7 @@ class Runner:
         if live.end_step is not None and not live.finished and i >= live.end_step:
             live.finished, self._paused = True, True
             self._scenario = self._scenario_status(live)
-        live.check_length(i)
+        live.recorder.check_length(i)
         self._keep_duty()
         self.latest = self._publish()
 
@@ -728,8 +739,8 @@ class Runner:
             warnings.append(f"{self._failure}; paused, reset to recover")
         if self._scenario is not None and self._scenario.finished:
             warnings.append(f"scenario {self._scenario.name!r} ended at t = {self._scenario.duration:g} s; resume flies on without its timeline")
-        if self._live.stopped:
-            warnings.append(f"no recording of this run: {self._live.stopped}; a reset starts a new one")
+        if (stopped := self._live.recorder.stopped):
+            warnings.append(f"no recording of this run: {stopped}; a reset starts a new one")
         if running and self._clock.window() > 0.9 * RTF_WINDOW_S and rtf < 0.99 * self._speed:
             warnings.append(
                 f"behind real time: {rtf:.2f}x of the requested {self._speed:g}x"
@@ -753,6 +764,7 @@ class Runner:
             preset=loop.params.preset,
             ude_enabled=loop.ude_enabled,
             checkpoint=self._live.checkpoint,
+            controller=self._live.flying,
             plant=self._plant,
             scenario=self._scenario,
             reason=self._failure or s.reason[0],
