@@ -256,8 +256,14 @@ def test_the_schema_says_exactly_one_kind(api):
     body = api.get("/openapi.json").json()["paths"]["/disturbance"]["post"]["requestBody"]
     variants = body["content"]["application/json"]["schema"]["oneOf"]
     assert [v["$ref"].rsplit("/", 1)[1] for v in variants] == [
-        "ForceRequest", "WindRequest", "ExtraNoiseRequest", "ForceKind", "WindKind", "NoiseKind", "DrydenKind", "GustKind", "ConstantKind",
+        "ForceKind", "WindKind", "NoiseKind", "DrydenKind", "GustKind", "ConstantKind",
     ]
+    # the short forms are these kinds with kind left out
+    schemas = api.get("/openapi.json").json()["components"]["schemas"]
+    for name, kind in (("ForceKind", "force"), ("WindKind", "wind"), ("NoiseKind", "noise")):
+        assert "kind" not in schemas[name]["required"] and schemas[name]["properties"]["kind"]["default"] == kind
+    for name in ("DrydenKind", "GustKind", "ConstantKind"):
+        assert "kind" in schemas[name]["required"]
 
 
 def test_a_step_that_went_nan_reports_no_forces(svc):

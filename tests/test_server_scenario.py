@@ -15,10 +15,11 @@ import shutil
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from pydantic import ValidationError
 
 from sim_core import assets
 from sim_core.closed_loop import ClosedLoop
-from sim_core.disturbance import DrydenTurbulence, GustDisturbance
+from sim_core.disturbance import DrydenTurbulence, ForceDisturbance, GustDisturbance, NoiseDisturbance, WindDisturbance
 from sim_core.params import preset
 from sim_core.recording import load_recording, replay
 from sim_core.scenario import MAX_EVENTS, SetUDE, parse_scenario, run_scenario
@@ -438,6 +439,28 @@ def test_request_kinds_become_sim_core_items(body, cls):
 
     item = TypeAdapter(DisturbanceRequest).validate_python(body).item()
     assert type(item) is cls and item.start_t == 0.0
+
+
+@pytest.mark.parametrize(
+    ("short", "kind", "cls"),
+    [
+        ({"force": [1, 0, 0]}, "force", ForceDisturbance),
+        ({"force": [1, -2, 3.5], "target": "all", "duration_s": 2, "ramp_s": 0.5}, "force", ForceDisturbance),
+        ({"wind_velocity": [3, -1, 0], "ramp_s": 1}, "wind", WindDisturbance),
+        ({"noise": {"kind": "gaussian", "scale": 0.2}, "duration_s": 4}, "noise", NoiseDisturbance),
+    ],
+)
+def test_a_short_form_is_its_kind_with_kind_left_out(short, kind, cls):
+    from pydantic import TypeAdapter
+
+    adapter = TypeAdapter(DisturbanceRequest)
+    item = adapter.validate_python(short).item()
+    assert type(item) is cls and item == adapter.validate_python({"kind": kind, **short}).item()
+    assert item.model_dump() == adapter.validate_json(json.dumps({"kind": kind, **short})).item().model_dump()
+    # a short form starts when it lands: start_t is the kind form's alone
+    with pytest.raises(ValidationError) as e:
+        adapter.validate_python({**short, "start_t": 1})
+    assert [(err["loc"], err["type"]) for err in e.value.errors()] == [((kind, "start_t"), "extra_forbidden")]
 
 
 def test_every_kind_can_be_added_and_is_listed(fresh):

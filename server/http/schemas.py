@@ -4,14 +4,18 @@ sim_core's own (reused, not redefined)."""
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, field_validator, model_validator
+from pydantic import (
+    BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, ModelWrapValidatorHandler, Tag, ValidationError, field_validator,
+    model_validator,
+)
 from pydantic.json_schema import SkipJsonSchema
+from pydantic_core import PydanticCustomError
+from pydantic_core.core_schema import ErrorType
 
 from sim_core.disturbance import (
     KINDS,
-    TARGETS,
     ConstantDisturbance,
     Disturbance,
     DrydenTurbulence,
@@ -61,47 +65,6 @@ class NoiseRequest(NoiseParams):
     kind: Literal["uniform", "gaussian"]
 
 
-class _Timing(_Request):
-    duration_s: float | None = ForceDisturbance.model_fields["duration_s"]
-    ramp_s: float = ForceDisturbance.model_fields["ramp_s"]
-
-    def _timing(self) -> dict:
-        return {"duration_s": self.duration_s, "ramp_s": self.ramp_s}
-
-
-class ForceRequest(_Timing):
-    """A force on one body (or each of the four)."""
-
-    target: Literal[TARGETS] = Field(  # type: ignore[valid-type]
-        "payload", description="body the force acts on ('all': each of the four)"
-    )
-    force: list[_F] = Field(min_length=3, max_length=3, description=f"[N], each component within +-{FORCE_MAX_N}")
-
-    def item(self) -> ForceDisturbance:
-        """The item, starting when it lands (its start_t counts from there)."""
-        return ForceDisturbance(target=self.target, force=tuple(self.force), **self._timing())
-
-
-class WindRequest(_Timing):
-    """Wind: drag on every body."""
-
-    wind_velocity: list[_W] = Field(
-        min_length=3, max_length=3, description=f"air velocity [m/s], each component within +-{WIND_MAX_MS}"
-    )
-
-    def item(self) -> WindDisturbance:
-        return WindDisturbance(wind_velocity=tuple(self.wind_velocity), **self._timing())
-
-
-class ExtraNoiseRequest(_Timing):
-    """Extra random force on every body."""
-
-    noise: NoiseRequest = Field(description="kind and scale [N]")
-
-    def item(self) -> NoiseDisturbance:
-        return NoiseDisturbance(noise=NoiseParams(**self.noise.model_dump()), **self._timing())
-
-
 class _Arrays(BaseModel):
     """A sim_core model as a request gives it: strict validation takes tuples only, and a JSON
     body brings lists for them."""
@@ -116,30 +79,55 @@ _SIM_CONFIG = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
 
 class _Kind(_Arrays):
-    """A disturbance kind of sim_core as a request gives it: ``kind`` required, strict JSON types,
-    finite numbers, sim_core's fields and bounds; ``start_t`` counts from when it lands."""
+    """A disturbance kind of sim_core as a request gives it: strict JSON types, finite numbers,
+    sim_core's fields and bounds; ``start_t`` counts from when it lands."""
 
     def item(self) -> Disturbance:
         """The sim_core item itself, of the kind class each request names second among its bases."""
         return type(self).__bases__[1].model_validate(self.model_dump())
 
 
+class _Short(_Kind):
+    """A kind with a short form, the body without ``kind`` ({"force": [...]}): the published
+    spelling of a push, a wind and extra noise. It starts when it lands, so it has no start_t."""
 
-class ForceKind(_Kind, ForceDisturbance):
+    @model_validator(mode="wrap")
+    @classmethod
+    def _no_start_t(cls, v: Any, handler: ModelWrapValidatorHandler) -> Any:
+        if not (isinstance(v, dict) and "kind" not in v and "start_t" in v):
+            return handler(v)
+        # refused as an extra field is, beside whatever else the body gets wrong
+        errors = [{"type": "extra_forbidden", "loc": ("start_t",), "input": v["start_t"]}]
+        try:
+            handler({k: x for k, x in v.items() if k != "start_t"})
+        except ValidationError as e:
+            errors = [*map(_again, e.errors(include_url=False)), *errors]
+        raise ValidationError.from_exception_data(cls.__name__, errors)
+
+
+_KNOWN_ERRORS = frozenset(get_args(ErrorType))
+
+
+def _again(err: dict) -> dict:
+    """An error line as from_exception_data takes it back: it knows a custom type only as an instance."""
+    return err if err["type"] in _KNOWN_ERRORS else {**err, "type": PydanticCustomError(err["type"], err["msg"])}
+
+
+class ForceKind(_Short, ForceDisturbance):
     model_config = _SIM_CONFIG
-    kind: Literal["force"]
+    kind: Literal["force"] = "force"
     force: tuple[_F, _F, _F] = Field(description=f"[N], each component within +-{FORCE_MAX_N}")
 
 
-class WindKind(_Kind, WindDisturbance):
+class WindKind(_Short, WindDisturbance):
     model_config = _SIM_CONFIG
-    kind: Literal["wind"]
+    kind: Literal["wind"] = "wind"
     wind_velocity: tuple[_W, _W, _W] = Field(description=f"air velocity [m/s], each component within +-{WIND_MAX_MS}")
 
 
-class NoiseKind(_Kind, NoiseDisturbance):
+class NoiseKind(_Short, NoiseDisturbance):
     model_config = _SIM_CONFIG
-    kind: Literal["noise"]
+    kind: Literal["noise"] = "noise"
     noise: NoiseRequest
 
 
@@ -158,38 +146,32 @@ class ConstantKind(_Kind, ConstantDisturbance):
     kind: Literal["constant"]
 
 
-_KEYS = {"force": "force", "wind_velocity": "wind", "noise": "noise"}
-_TAGS = {
-    ForceRequest: "force", WindRequest: "wind", ExtraNoiseRequest: "noise", ForceKind: "kind:force", WindKind: "kind:wind",
-    NoiseKind: "kind:noise", DrydenKind: "kind:dryden", GustKind: "kind:gust", ConstantKind: "kind:constant",
-}
+_SHORT = {"force": "force", "wind_velocity": "wind", "noise": "noise"}  # a short form's key: its kind
+_KINDS = (ForceKind, WindKind, NoiseKind, DrydenKind, GustKind, ConstantKind)
 
 
 def _kind(body: Any) -> str | None:
-    """The variant a body asks for: its ``kind``, else the one kind key it holds (None: zero,
-    several, or an unknown kind)."""
+    """The kind a body asks for: its ``kind``, else the kind of the one short-form key it holds
+    (None: zero, several, or an unknown kind)."""
     if isinstance(body, BaseModel):
-        return _TAGS.get(type(body))
+        return body.kind if type(body) in _KINDS else None
     if not isinstance(body, dict):
         return None
     if "kind" in body:
-        return f"kind:{body['kind']}" if body["kind"] in KINDS else None
-    given = [tag for key, tag in _KEYS.items() if key in body]
+        return body["kind"] if body["kind"] in KINDS else None
+    given = [kind for key, kind in _SHORT.items() if key in body]
     return given[0] if len(given) == 1 else None
 
 
-# The published schema is a oneOf of the variants, each closed (additionalProperties: false), so
+# The published schema is a oneOf of the kinds, each closed (additionalProperties: false), so
 # "exactly one kind" is in the schema, not only in the validator.
 DisturbanceRequest = Annotated[
-    Annotated[ForceRequest, Tag("force")]
-    | Annotated[WindRequest, Tag("wind")]
-    | Annotated[ExtraNoiseRequest, Tag("noise")]
-    | Annotated[ForceKind, Tag("kind:force")]
-    | Annotated[WindKind, Tag("kind:wind")]
-    | Annotated[NoiseKind, Tag("kind:noise")]
-    | Annotated[DrydenKind, Tag("kind:dryden")]
-    | Annotated[GustKind, Tag("kind:gust")]
-    | Annotated[ConstantKind, Tag("kind:constant")],
+    Annotated[ForceKind, Tag("force")]
+    | Annotated[WindKind, Tag("wind")]
+    | Annotated[NoiseKind, Tag("noise")]
+    | Annotated[DrydenKind, Tag("dryden")]
+    | Annotated[GustKind, Tag("gust")]
+    | Annotated[ConstantKind, Tag("constant")],
     Discriminator(
         _kind,
         custom_error_type="one_kind",
