@@ -87,7 +87,7 @@ class _Timed(_Kind):
 
 class ForceDisturbance(_Timed):
     kind: Literal["force"] = "force"
-    target: Target = "payload"
+    target: Target = Field("payload", description="body the force acts on ('all': each of the four)")
     force: tuple[_Force, _Force, _Force] = Field(description="force on each targeted body [N]")
 
     def body_force(self, t, x, v_bodies, gen):

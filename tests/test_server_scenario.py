@@ -460,7 +460,8 @@ def test_a_short_form_is_its_kind_with_kind_left_out(short, kind, cls):
     # a short form starts when it lands: start_t is the kind form's alone
     with pytest.raises(ValidationError) as e:
         adapter.validate_python({**short, "start_t": 1})
-    assert [(err["loc"], err["type"]) for err in e.value.errors()] == [((kind, "start_t"), "extra_forbidden")]
+    assert [(err["loc"], err["type"]) for err in e.value.errors()] == [((kind,), "extra_forbidden")]
+    assert "start_t" in e.value.errors()[0]["msg"]
 
 
 def test_every_kind_can_be_added_and_is_listed(fresh):

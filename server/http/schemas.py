@@ -4,15 +4,11 @@ sim_core's own (reused, not redefined)."""
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, get_args
+from typing import Annotated, Any, Literal
 
-from pydantic import (
-    BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, ModelWrapValidatorHandler, Tag, ValidationError, field_validator,
-    model_validator,
-)
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, field_validator, model_validator
 from pydantic.json_schema import SkipJsonSchema
 from pydantic_core import PydanticCustomError
-from pydantic_core.core_schema import ErrorType
 
 from sim_core.disturbance import (
     KINDS,
@@ -91,26 +87,12 @@ class _Short(_Kind):
     """A kind with a short form, the body without ``kind`` ({"force": [...]}): the published
     spelling of a push, a wind and extra noise. It starts when it lands, so it has no start_t."""
 
-    @model_validator(mode="wrap")
+    @model_validator(mode="before")
     @classmethod
-    def _no_start_t(cls, v: Any, handler: ModelWrapValidatorHandler) -> Any:
-        if not (isinstance(v, dict) and "kind" not in v and "start_t" in v):
-            return handler(v)
-        # refused as an extra field is, beside whatever else the body gets wrong
-        errors = [{"type": "extra_forbidden", "loc": ("start_t",), "input": v["start_t"]}]
-        try:
-            handler({k: x for k, x in v.items() if k != "start_t"})
-        except ValidationError as e:
-            errors = [*map(_again, e.errors(include_url=False)), *errors]
-        raise ValidationError.from_exception_data(cls.__name__, errors)
-
-
-_KNOWN_ERRORS = frozenset(get_args(ErrorType))
-
-
-def _again(err: dict) -> dict:
-    """An error line as from_exception_data takes it back: it knows a custom type only as an instance."""
-    return err if err["type"] in _KNOWN_ERRORS else {**err, "type": PydanticCustomError(err["type"], err["msg"])}
+    def _no_start_t(cls, v: Any) -> Any:
+        if isinstance(v, dict) and "kind" not in v and "start_t" in v:
+            raise PydanticCustomError("extra_forbidden", "start_t: a short form starts when it lands; give kind to delay it")
+        return v
 
 
 class ForceKind(_Short, ForceDisturbance):
