@@ -221,6 +221,18 @@ def load_recording(path: str | os.PathLike) -> Recording:
         raise ScenarioError(f"{path}: {error_line(e)}") from None
 
 
+def refusal(key: str, need: RecordedCheckpoint, have: str | None, *, folder: str, path: str) -> str | None:
+    """Why a models folder cannot fly checkpoint ``key`` as a recording flew it (None: it can):
+    ``have`` is the sha256 of the file it holds under that name (None: no such file); ``folder``
+    and ``path`` name the folder and that file in the message."""
+    label = key or "the default checkpoint"
+    if have is None:
+        return f"the recording needs {label!r} ({need.file}, sha256 {need.sha256}); {folder} has no {need.file}"
+    if have != need.sha256:
+        return f"the recording needs {label!r} ({need.file}) with sha256 {need.sha256}; {path} has sha256 {have}"
+    return None
+
+
 def check_checkpoints(rec: Recording, models_dir=None) -> None:
     """Refuse (ScenarioError) unless the models folder holds every checkpoint the recording flew,
     byte for byte; the message names the sha256 it needs."""
@@ -229,16 +241,9 @@ def check_checkpoints(rec: Recording, models_dir=None) -> None:
     folder = assets.models_dir(models_dir)
     for name, cp in rec.checkpoints.items():
         path = folder / cp.file
-        label = name or "the default checkpoint"
-        if not path.is_file():
-            raise ScenarioError(
-                f"the recording needs {label!r} ({cp.file}, sha256 {cp.sha256}); the models folder {str(folder)!r} has no {cp.file}"
-            )
-        have = hashlib.sha256(path.read_bytes()).hexdigest()
-        if have != cp.sha256:
-            raise ScenarioError(
-                f"the recording needs {label!r} ({cp.file}) with sha256 {cp.sha256}; {path} has sha256 {have}"
-            )
+        have = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+        if why := refusal(name, cp, have, folder=f"the models folder {str(folder)!r}", path=str(path)):
+            raise ScenarioError(why)
 
 
 def replay(rec: Recording, *, models_dir=None, progress: bool = False, compile: bool | None = None):

@@ -13,7 +13,7 @@ from sim_core.ccm.checkpoint import CheckpointError
 from sim_core.closed_loop import ClosedLoop, check_initial_state
 from sim_core.controllers import parse_spec
 from sim_core.params import preset, with_plant
-from sim_core.recording import Recording
+from sim_core.recording import Recording, refusal
 from sim_core.reference import ReferenceStream
 from sim_core.scenario import RecordedCheckpoint, Scenario, initial_state, named
 
@@ -116,17 +116,17 @@ def _checkpoint(out: RunPlan, models_dir: Path, key: str, name: str, loc: tuple)
 
 
 def _pinned(out: RunPlan, models_dir: Path, rec: Recording, key: str) -> None:
-    need, label = rec.checkpoints[key], key or "the default checkpoint"
+    need = rec.checkpoints[key]
     try:
         _checkpoint(out, models_dir, key, need.file, ("checkpoints", key, "file"))
     except PlanError as e:
-        why = f"models/ has no {need.file}" if e.status == 404 else str(e)
-        raise PlanError(f"the recording needs {label!r} ({need.file}, sha256 {need.sha256}); {why}", status=e.status, loc=e.loc) from None
-    if out.infos[key].sha256 != need.sha256:
-        raise PlanError(
-            f"the recording needs {label!r} ({need.file}) with sha256 {need.sha256}; models/{out.infos[key].name} has sha256 {out.infos[key].sha256}",
-            status=404,
-        )
+        if e.status != 404:
+            raise
+        have = None
+    else:
+        have = out.infos[key].sha256
+    if why := refusal(key, need, have, folder="models/", path=f"models/{need.file}"):
+        raise PlanError(why, status=404)
 
 
 def _loaded_only(name):
