@@ -13,7 +13,7 @@ from pathlib import Path
 from sim_core.assets import AUTHORS_CHECKPOINT as FALLBACK_NAME
 from sim_core.assets import CHECKPOINT_SUFFIX as SUFFIX
 from sim_core.assets import DEFAULT_CHECKPOINT as DEFAULT_NAME
-from sim_core.assets import shipped_models_dir
+from sim_core.assets import default_checkpoint, shipped_models_dir
 from sim_core.ccm.checkpoint import MAX_CHECKPOINT_BYTES, CheckpointError, load_checkpoint
 from sim_core.ccm.model import CCMModel
 
@@ -21,7 +21,8 @@ from server.contract import CheckpointFile, CheckpointInfo
 
 
 MODELS_DIR = shipped_models_dir()  # the shipped checkpoints (a Service takes assets.models_dir())
-_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,127}")
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"  # a plain file name, as the requests' schemas say too
+NAME_MAX = 128
 _CARD_MAX_BYTES = 64 * 1024
 
 
@@ -39,7 +40,7 @@ def check_name(name: str) -> str:
     # and resolve() still refuses whatever a link in the folder points elsewhere
     if "/" in name or "\\" in name or name in (".", ".."):
         raise BadCheckpointName(f"{name!r} points outside models/: give a plain file name such as {FALLBACK_NAME!r}")
-    if not _NAME.fullmatch(name):
+    if not _plain(name):
         raise BadCheckpointName(
             f"{name!r} is not a checkpoint name: 1-128 letters, digits, '_', '-', '.', starting with a letter or digit"
         )
@@ -63,10 +64,14 @@ def list_checkpoints(models_dir: Path) -> list[dict]:
     """name, size and the model card's description of every .pt file in models_dir."""
     out = []
     for p in sorted(models_dir.glob(f"*{SUFFIX}")):
-        if not p.is_file() or not _NAME.fullmatch(p.name):
+        if not p.is_file() or not _plain(p.name):
             continue
         out.append({"name": p.name, "size_bytes": p.stat().st_size, "description": _card_description(p)})
     return out
+
+
+def _plain(name: str) -> bool:
+    return len(name) <= NAME_MAX and re.fullmatch(NAME_PATTERN, name) is not None
 
 
 def _card_description(path: Path) -> str | None:
@@ -83,9 +88,8 @@ def _card_description(path: Path) -> str | None:
 
 def default_name(models_dir: Path) -> tuple[str, str | None]:
     """The checkpoint ``serve`` flies without --checkpoint, and a warning when it is the fallback."""
-    if (models_dir / DEFAULT_NAME).is_file():
-        return DEFAULT_NAME, None
-    return FALLBACK_NAME, f"models/{DEFAULT_NAME} not found; flying the fallback {FALLBACK_NAME}"
+    name = default_checkpoint(models_dir)
+    return name, None if name == DEFAULT_NAME else f"models/{DEFAULT_NAME} not found; flying the fallback {FALLBACK_NAME}"
 
 
 def load_named(models_dir: Path, name: str) -> tuple[CCMModel, CheckpointInfo]:

@@ -64,6 +64,12 @@ def models_dir(override: str | os.PathLike | None = None) -> Path:
     return path
 
 
+def default_checkpoint(folder: Path) -> str:
+    """The file name of the folder's default checkpoint: ``ccm_default.pt``, else the authors'
+    networks (whether that file is there or not)."""
+    return DEFAULT_CHECKPOINT if (folder / DEFAULT_CHECKPOINT).is_file() else AUTHORS_CHECKPOINT
+
+
 def checkpoint_path(name_or_path: str | os.PathLike | None, models: Path | None = None) -> Path:
     """The checkpoint file a user means: an existing path as given, else a bare name in the models
     folder ('.pt' added when missing), else the folder's default (``ccm_default.pt``, falling
@@ -71,9 +77,8 @@ def checkpoint_path(name_or_path: str | os.PathLike | None, models: Path | None 
     """
     folder = models if models is not None else models_dir()
     if name_or_path is None:
-        for name in (DEFAULT_CHECKPOINT, AUTHORS_CHECKPOINT):
-            if (folder / name).is_file():
-                return folder / name
+        if (folder / (name := default_checkpoint(folder))).is_file():
+            return folder / name
         raise FileNotFoundError(f"no checkpoint in the models folder {str(folder)!r}; pass --checkpoint PATH")
     given = Path(name_or_path).expanduser()
     if given.exists() or given.name != str(name_or_path):

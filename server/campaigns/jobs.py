@@ -29,7 +29,7 @@ from sim_core.params import preset
 
 from server.campaigns import worker as campaign_worker
 from server import checkpoints as ckpt
-from server.http.schemas import CHECKPOINT_NAME_PATTERN
+from server.checkpoints import NAME_PATTERN as CHECKPOINT_NAME_PATTERN
 
 JobState = Literal["queued", "running", "done", "failed", "cancelled"]
 ACTIVE = ("queued", "running")

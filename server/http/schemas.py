@@ -25,6 +25,7 @@ from sim_core.reference import TRAJECTORIES
 from sim_core.scenario import STATE_MAX
 from sim_core.state import N_STATE
 
+from server.checkpoints import NAME_PATTERN as CHECKPOINT_NAME_PATTERN
 from server.checkpoints import check_name
 from server.contract import SPEED_RANGE, STEP_RANGE, CheckpointInfo, RunState, RunStatus, TwinInfo
 
@@ -32,7 +33,6 @@ FORCE_MAX_N = 50.0  # per component; enough to push the run out of its domain on
 WIND_MAX_MS = 30.0
 X0_MAX = STATE_MAX
 SEED_MAX = 2**31 - 1
-CHECKPOINT_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 
 _F = Annotated[float, Field(ge=-FORCE_MAX_N, le=FORCE_MAX_N)]
 _W = Annotated[float, Field(ge=-WIND_MAX_MS, le=WIND_MAX_MS)]
