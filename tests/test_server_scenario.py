@@ -283,6 +283,9 @@ def test_a_scenario_flies_its_controllers_live_as_headless(fresh, runner, models
     # a reset flies on with what flies, and records it
     fresh.post("/scenario", json={"duration": 0.05, "controller": "geometric"}).raise_for_status()
     assert fresh.post("/reset", json={}).json()["controller"] == "geometric"
+    from server.scene.live import status_markdown
+
+    assert "controller **geometric**" in status_markdown(runner.latest)  # the scene's status line says it too
     assert fresh.get("/recording", params={"format": "json"}).json()["scenario"]["controller"] == "geometric"
 
 

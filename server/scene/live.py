@@ -427,8 +427,8 @@ def status_markdown(p: Published) -> str:
         f"**t = {st.t:.2f} s** · {st.state} · RTF {st.rtf:.2f}× (speed {st.speed:g}×)",
         f"missed deadlines {st.missed_deadlines} / {st.steps} steps · step {st.step_ms:.1f} ms",
         *status_line(st),
-        f"checkpoint `{st.checkpoint.name}` · UDE **{'on' if st.ude_enabled else 'off'}**"
-        f" · {st.preset} · {st.trajectory}",
+        (f"checkpoint `{st.checkpoint.name}`" if st.controller == "ccm" else f"controller **{st.controller}**")
+        + f" · UDE **{'on' if st.ude_enabled else 'off'}** · {st.preset} · {st.trajectory}",
     ]
     if st.scenario is not None:
         sc = st.scenario
