@@ -18,6 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from sim_core.disturbance import Disturbance
 from sim_core.params import DisturbanceParams, PhysicalParams, PlantParams
+from sim_core.scenario import RecordedCheckpoint
 from sim_core.snapshot import Snapshot
 
 if TYPE_CHECKING:
@@ -46,6 +47,11 @@ class CheckpointInfo(BaseModel):
     sha256: str
     format: str
     source: Literal["models/", "upload"]
+
+    @property
+    def recorded(self) -> RecordedCheckpoint:
+        """The file as a run's record names it."""
+        return RecordedCheckpoint(file=self.name, sha256=self.sha256)
 
 
 class MonitorStatus(BaseModel):

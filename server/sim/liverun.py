@@ -25,7 +25,6 @@ from sim_core.scenario import (
     Event,
     EventContext,
     InitialState,
-    RecordedCheckpoint,
     RemoveDisturbance,
     Scenario,
     SetController,
@@ -186,7 +185,7 @@ class LiveRun:
         while key in self.ctx.files and self.ctx.files[key].sha256 != info.sha256:
             key, n = f"{info.name}#{n}", n + 1
         self.ctx.models[key] = model
-        self.ctx.files[key] = RecordedCheckpoint(file=info.name, sha256=info.sha256)
+        self.ctx.files[key] = info.recorded
         self.infos[key] = info
         self.apply(loop, SwapCheckpoint(at=loop.state.t, name=key))
         if key not in self._preloaded:  # flown (its weights copied into the loop): the record needs only its sha256

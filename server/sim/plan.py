@@ -15,7 +15,7 @@ from sim_core.controllers import parse_spec
 from sim_core.params import preset, with_plant
 from sim_core.recording import Recording, refusal
 from sim_core.reference import ReferenceStream
-from sim_core.scenario import RecordedCheckpoint, Scenario, initial_state, named
+from sim_core.scenario import Scenario, initial_state, named
 
 from server import checkpoints as ckpt
 from server.scenarios import PlanError, ShippedName, shipped
@@ -112,7 +112,7 @@ def _plan(sc: Scenario, runner: Runner, models_dir: Path, *, pinned: Recording |
 
 def _checkpoint(out: RunPlan, models_dir: Path, key: str, name: str, loc: tuple) -> None:
     model, info = _load(models_dir, name, loc)
-    out.ctx.models[key], out.ctx.files[key], out.infos[key] = model, RecordedCheckpoint(file=info.name, sha256=info.sha256), info
+    out.ctx.models[key], out.ctx.files[key], out.infos[key] = model, info.recorded, info
 
 
 def _pinned(out: RunPlan, models_dir: Path, rec: Recording, key: str) -> None:

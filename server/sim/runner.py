@@ -26,7 +26,6 @@ from sim_core.controllers import CCMController, Controller, make_controller
 from sim_core.disturbance import Disturbance, DisturbanceSet
 from sim_core.params import PhysicalParams, PlantParams
 from sim_core.recording import Record
-from sim_core.scenario import RecordedCheckpoint
 from sim_core.traces import CERTIFICATE_SIGNALS, Traces
 from sim_core.twin import Lockstep, fork, prepare
 
@@ -143,7 +142,7 @@ class Runner:
         self._build_lock = threading.Lock()
         self._build: tuple[str, float, float | None, str | None] | None = None  # what, start, end, error
         plan = RunPlan(infos={checkpoint.name: checkpoint})
-        plan.ctx.files[checkpoint.name] = RecordedCheckpoint(file=checkpoint.name, sha256=checkpoint.sha256)
+        plan.ctx.files[checkpoint.name] = checkpoint.recorded
         self.changed = threading.Event()  # set at each publish: a reader in another process follows it
         self._live: LiveRun = self._begin(plan, checkpoint.name)
         self.latest = self._publish()
@@ -326,7 +325,7 @@ class Runner:
             if key is None:  # the flown controller goes on, under its own name
                 info = self._live.checkpoint
                 key = info.name
-                plan.ctx.files.setdefault(key, RecordedCheckpoint(file=info.name, sha256=info.sha256))
+                plan.ctx.files.setdefault(key, info.recorded)
                 plan.controller = plan.controller or self._live.controller
                 plan.infos.setdefault(key, info)
             self._live = self._begin(plan, key)
