@@ -19,7 +19,7 @@ import torch
 
 from sim_core import dynamics, ude
 from sim_core.ccm.model import CCMModel
-from sim_core.controllers import CCMController, Controller
+from sim_core.controllers import BUILT_IN, CCMController, Controller
 from sim_core.disturbance import DisturbanceSet
 from sim_core.params import PlantParams, SimParams
 from sim_core.reference import ReferenceMode, ReferenceStream
@@ -336,7 +336,6 @@ class ClosedLoop:
 _SHARED: dict[tuple, tuple[Stepper, object, object]] = {}
 _BUILT: set[tuple[tuple, int]] = set()  # (structure, batch) whose graph a step has built
 SHARED_STEPS_MAX = 16
-_BUILTIN_KINDS = ("ccm", "lqr", "geometric")
 
 
 def controller_key(controller) -> tuple:
@@ -346,7 +345,7 @@ def controller_key(controller) -> tuple:
     if isinstance(controller, CCMModel):  # flown through the loop's CCMController
         return ("ccm",)
     kind = getattr(controller, "kind", None)
-    if kind in _BUILTIN_KINDS and type(controller).__module__.startswith("sim_core.controllers"):
+    if kind in BUILT_IN and type(controller).__module__.startswith("sim_core.controllers"):
         return (kind,)
     return ("object", id(controller))
 

@@ -265,9 +265,9 @@ class EventContext:
     controllers, and the checkpoint whose N-CCM a ``ccm`` controller means (the start's, or the
     last swap's).
 
-    load: name -> (CCMModel, RecordedCheckpoint) for a checkpoint not loaded yet; the live
-    service passes one that names files in its models folder only, and loads everything a run
-    names before it flies."""
+    load: name -> (CCMModel, RecordedCheckpoint) for a checkpoint not loaded yet (default: by
+    name or path, ``assets.checkpoint_path``). The live service loads everything a run names
+    with the run's plan, from its models folder only, and then passes one that refuses."""
 
     models_dir: Path | None = None
     ids: dict[str, int] = field(default_factory=dict)

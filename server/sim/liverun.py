@@ -1,11 +1,12 @@
-"""The record of the live run: how it started, what a scenario still has to apply, and every
-command applied with the index of the step it took effect before, as ``sim_core.recording``
-keeps them, so that ``slungsim replay`` flies the run again bit for bit.
+"""The live run: how it started, what a scenario still has to apply (a ``sim_core.scenario.Timeline``),
+and every command applied with the index of the step it took effect before, in the
+``sim_core.recording.Recorder`` a headless run keeps, so that ``slungsim replay`` flies the run
+again bit for bit.
 
 Every change a request or the panel makes to the run is a scenario event applied through
-``sim_core.scenario.apply_event``, the function a headless run uses, and noted here. The sim
-thread owns the ``LiveRun`` (``Runner``); readers get a ``RunRecord`` copy and make the
-``Recording`` from it in their own thread.
+``sim_core.scenario.apply_event``, the function a headless run uses, and noted. The sim thread
+owns the ``LiveRun`` (``Runner``); readers get a ``Record`` copy and make the ``Recording`` from
+it in their own thread.
 """
 
 from __future__ import annotations
@@ -65,10 +66,11 @@ class RunPlan:
 class LiveRun:
     """The current run's timeline and record; every method runs in the sim thread, between steps.
 
-    Disturbances are named in events (``live3``...) and numbered for the API by ``api_ids``, a
-    counter the runner keeps for its whole life: an id a client holds never names an item of a
-    later run, while the loop's own item ids restart with each run as a headless run's do (the
-    turbulence streams are seeded from them).
+    A disturbance has three ids, each for its own reader: its name in events (``live3``...),
+    which the recording replays by; the loop's item id, which restarts with each run as a
+    headless run's does (the turbulence streams are seeded from it); and the API id from
+    ``api_ids``, a counter the runner keeps for its whole life, so that an id a client holds
+    never names an item of a later run.
     """
 
     def __init__(

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 
 from sim_core.ccm.checkpoint import CheckpointError
 from sim_core.closed_loop import ClosedLoop, check_initial_state
-from sim_core.controllers import parse_spec
+from sim_core.controllers import BUILT_IN, parse_spec
 from sim_core.params import preset, with_plant
 from sim_core.recording import Recording, refusal
 from sim_core.reference import ReferenceStream
@@ -23,8 +23,6 @@ from server.sim.liverun import RunPlan
 
 if TYPE_CHECKING:
     from server.sim.runner import Runner
-
-BUILT_IN = ("ccm", "lqr", "geometric")
 
 
 def plan(doc: Scenario | ShippedName | Recording, runner: Runner, models_dir: Path) -> RunPlan:

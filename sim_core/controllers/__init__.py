@@ -40,6 +40,7 @@ if TYPE_CHECKING:
     from sim_core.params import SimParams
 
 __all__ = [
+    "BUILT_IN",
     "Controller",
     "ControllerFactory",
     "CCMController",
@@ -65,7 +66,7 @@ class Controller(Protocol):
 # factory(params, arg, models_dir) -> Controller; arg is what follows "name:" in a spec (or None)
 ControllerFactory = Callable[["SimParams", "str | None", "str | os.PathLike | None"], Controller]
 _REGISTRY: dict[str, ControllerFactory] = {}
-_BUILTIN = ("ccm", "lqr", "geometric")
+BUILT_IN = ("ccm", "lqr", "geometric")  # the kinds every process has; others are registered by code
 MAX_SPEC = 255
 
 
@@ -98,14 +99,14 @@ def register(name: str, factory: ControllerFactory) -> None:
     except the built-in ones."""
     if not name.isidentifier():
         raise ValueError(f"controller name {name!r}: use letters, digits and underscores")
-    if name in _BUILTIN:
+    if name in BUILT_IN:
         raise ValueError(f"controller {name!r} is built in and cannot be replaced")
     _REGISTRY[name] = factory
 
 
 def names() -> tuple[str, ...]:
     """The known controller kinds, built-in ones first."""
-    return _BUILTIN + tuple(sorted(_REGISTRY))
+    return BUILT_IN + tuple(sorted(_REGISTRY))
 
 
 def parse_spec(spec: str) -> tuple[str, str | None]:
