@@ -81,6 +81,24 @@ def test_clients_see_drones_and_cables_move(svc):
     assert (len(poses) - 1) / span >= 20, f"{(len(poses) - 1) / span:.1f} drone updates/s on the wire"
 
 
+def test_a_reset_takes_the_last_runs_trail_away_at_once(svc):
+    """Paused right after a reset, the scene shows none of the run before: its trail is one
+    point, not the last run's path."""
+    with httpx.Client(base_url=svc.api_url, timeout=30.0) as api:
+        wait_until(lambda: api.get("/state").json()["t"] > 0.5, timeout=30, what="a trail to draw")
+        wait_until(lambda: len(svc.scene.trail.points) > 3, timeout=10, what="the trail drawn")
+        api.post("/reset", json={}).raise_for_status()
+        api.post("/pause").raise_for_status()
+        try:
+            run = api.get("/state").json()["step"]
+            wait_until(lambda: svc.scene._drawn_version >= svc.runner.latest.version, timeout=10, what="the reset drawn")
+            assert svc.runner.latest.status.step == run
+            pts = np.asarray(svc.scene.trail.points)
+            assert pts.shape == (1, 2, 3) and np.allclose(pts[0, 0], pts[0, 1]), pts.shape
+        finally:
+            api.post("/resume").raise_for_status()
+
+
 @pytest.mark.realtime
 def test_scene_draws_at_least_30_hz(svc):
     f0, t0 = svc.scene.frames, time.perf_counter()

@@ -134,9 +134,10 @@ class Scene:
             self.ref_point.position = np.asarray(s.payload_ref)
             if drones is not None and s.last is not None:
                 self._draw_forces(s.last, payload, drones)
-            if trail_grew and len(self._trail) > 1:
+            if trail_grew:
                 pts = np.asarray(self._trail)
-                self.trail.points = np.stack([pts[:-1], pts[1:]], 1)
+                # a new run's first point is one segment of no length: the last run's trail goes at once
+                self.trail.points = np.stack([pts[:-1], pts[1:]], 1) if len(pts) > 1 else np.stack([pts, pts], 1)
                 if trail_colors is not None:  # by the certificate's margin
                     self.trail.colors = trail_colors
             if self.domain_label.visible == s.alive:  # only on change: it rarely does
@@ -163,9 +164,8 @@ class Scene:
             self._twin_trail.append(payload)
             self._twin_trail_t = p.status.t
             del self._twin_trail[:-TRAIL_POINTS]
-            if len(self._twin_trail) > 1:
-                pts = np.asarray(self._twin_trail)
-                self.twin_trail.points = np.stack([pts[:-1], pts[1:]], 1)
+            pts = np.asarray(self._twin_trail)
+            self.twin_trail.points = np.stack([pts[:-1], pts[1:]], 1) if len(pts) > 1 else np.stack([pts, pts], 1)
 
     def _draw_forces(self, f: StepForces, payload: np.ndarray, drones: np.ndarray) -> None:
         bodies = np.concatenate([payload[None], drones], 0)  # (4, 3)

@@ -58,7 +58,8 @@ class MonitorPanel:
 
     def trail_colors(self, p: Published, n_points: int) -> np.ndarray | None:
         """Colours (n_points - 1, 2, 3) of the trail's segments after a point was added, each by
-        the latest evaluation when its end point was laid; None with the monitor off."""
+        the latest evaluation when its end point was laid ((1, 2, 3) for a first point, drawn as
+        one segment of no length); None with the monitor off."""
         m = p.status.monitor
         if m is None:
             return None
@@ -66,7 +67,7 @@ class MonitorPanel:
             self._colors, self._run = [], p.run_id
         self._colors.append(UNKNOWN if m.ccm_max_eig is None else HOLDS if m.ccm_max_eig < 0 else FAILS)
         self._colors = ([UNKNOWN] * n_points + self._colors)[-n_points:]
-        return np.repeat(np.asarray(self._colors[1:], dtype=np.uint8)[:, None], 2, 1)
+        return np.repeat(np.asarray(self._colors[1:] if n_points > 1 else self._colors, dtype=np.uint8)[:, None], 2, 1)
 
 
 def status_line(st: RunStatus) -> list[str]:
