@@ -196,12 +196,13 @@ class ClosedLoop:
     def step_built(self) -> bool:
         """Whether a step now costs a step: eager, or compiled for this structure and batch in
         this process already (the first call of a compiled step builds it, seconds to minutes)."""
-        return self.step_built_for(self.controller)
+        return not self.compiled or (self._step_key, self.batch) in _BUILT
 
     def step_built_for(self, controller: CCMModel | Controller) -> bool:
         """``step_built``, were ``controller`` flown (a controller of another kind flies another step)."""
-        key = step_key(self.params, integrate_reference=self._integrate_reference, controller=controller)
-        return not self.compiled or (key, self.batch) in _BUILT
+        if not self.compiled:
+            return True
+        return (step_key(self.params, integrate_reference=self._integrate_reference, controller=controller), self.batch) in _BUILT
 
     def build_step(self, controller: CCMModel | Controller | None = None) -> None:
         """Build now the compiled step that this loop flies, or would fly with ``controller``,

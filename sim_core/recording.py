@@ -156,7 +156,7 @@ class Record:
                 "events": [c.event.model_copy(update={"at": c.step * self.dt}) for c in self.commands],
             }
         )
-        used = _flown(sc, self.commands)
+        used = checkpoint_names(sc)  # its events are the commands
         return Recording(
             code_version=code_version(),
             seed=sc.seed,

@@ -250,7 +250,7 @@ class RecordedCheckpoint(_Doc):
     sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
 
 
-def load_named(models_dir: Path, name: str | None):
+def _load_any(models_dir: Path, name: str | None):
     """(CCMModel, RecordedCheckpoint) of a checkpoint name or path (None: the folder's default)."""
     from sim_core.ccm.checkpoint import load_checkpoint
 
@@ -281,7 +281,7 @@ class EventContext:
         """The CCMModel a checkpoint name means (None: the folder's default), loaded once."""
         key = "" if name is None else name
         if key not in self.models:
-            load = self.load or (lambda n: load_named(self.models_dir or assets.models_dir(), n))
+            load = self.load or (lambda n: _load_any(self.models_dir or assets.models_dir(), n))
             self.models[key], self.files[key] = load(name)
         return self.models[key]
 

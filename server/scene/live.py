@@ -15,7 +15,7 @@ import viser
 from viser import uplot
 
 from sim_core.ccm.checkpoint import CheckpointError
-from sim_core.disturbance import DrydenTurbulence, WindDisturbance
+from sim_core.disturbance import Disturbance, DrydenTurbulence, WindDisturbance
 from sim_core.reference import OMEGA, TRAJECTORIES, payload_path
 from sim_core.snapshot import StepForces
 
@@ -293,15 +293,17 @@ class Scene:
         a = math.radians(float(self.wind_dir.value))
         return (speed * math.cos(a), speed * math.sin(a), 0.0)
 
+    def _replace(self, old: int | None, item: Disturbance | None) -> int | None:
+        """Remove the panel's item ``old`` and add ``item`` (each if any); the new item's id."""
+        if old is not None:
+            self.runner.remove_disturbance(old)
+        return None if item is None else self.runner.add_disturbance(item)
+
     def _set_wind(self) -> None:
         """Replace the steady wind of the panel (ramped, so dragging the slider stays smooth)."""
-        if self._wind_id is not None:
-            self.runner.remove_disturbance(self._wind_id)
-            self._wind_id = None
         speed = float(self.wind_speed.value)
-        if speed > 0:
-            wind = self._wind_vector(speed)
-            self._wind_id = self.runner.add_disturbance(WindDisturbance(wind_velocity=wind, ramp_s=1.0))
+        wind = WindDisturbance(wind_velocity=self._wind_vector(speed), ramp_s=1.0) if speed > 0 else None
+        self._wind_id = self._replace(self._wind_id, wind)
 
     def _gust(self) -> None:
         wind = self._wind_vector(GUST_MS)
@@ -338,15 +340,11 @@ class Scene:
 
     def _set_turbulence(self) -> None:
         """Replace the panel's turbulence by one of the slider's intensity (none at 0)."""
-        if self._turbulence_id is not None:
-            self.runner.remove_disturbance(self._turbulence_id)
-            self._turbulence_id = None
         w20 = float(self.turbulence.value)
-        if w20 > 0:
-            # no mean wind of its own (the wind slider sets that); the air passes the vehicles at
-            # about W_20, which sets the filters' time scales L / V
-            item = DrydenTurbulence(wind_speed_20ft=w20, airspeed=max(w20, 1.0))
-            self._turbulence_id = self.runner.add_disturbance(item)
+        # no mean wind of its own (the wind slider sets that); the air passes the vehicles at
+        # about W_20, which sets the filters' time scales L / V
+        item = DrydenTurbulence(wind_speed_20ft=w20, airspeed=max(w20, 1.0)) if w20 > 0 else None
+        self._turbulence_id = self._replace(self._turbulence_id, item)
 
     def _sync_scenario(self, p: Published) -> None:
         if self._turbulence_id is not None and all(i != self._turbulence_id for i, _ in p.disturbances):

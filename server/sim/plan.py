@@ -61,30 +61,28 @@ def _plan(sc: Scenario, runner: Runner, models_dir: Path, *, pinned: Recording |
     out.checkpoint, out.controller = sc.checkpoint or "", sc.controller
     params = with_plant(preset(sc.preset), sc.plant)  # the UDE switch is the run's input, not its structure
     ctx = out.ctx
-    ctx.checkpoint = out.checkpoint
+    ctx.checkpoint, ctx.load = out.checkpoint, _loaded_only  # loaded here, from models/, and never by a path
     if pinned is not None:
         for key in pinned.checkpoints:
             _pinned(out, models_dir, pinned, key)
+    switches = []  # what flies after each swap or switch: with the start's, the steps a compiled run needs
     for loc, what, name in named(sc):  # a recording's scenario holds its commands as flown
         if what == "checkpoint":
             if (name or "") not in ctx.models:
                 _checkpoint(out, models_dir, name or "", name or ckpt.default_name(models_dir)[0], loc)
-            continue
-        try:
-            kind, arg = parse_spec(name)
-        except ValueError as e:
-            raise PlanError(str(e), loc=loc) from None
-        if kind == "ccm":
+        else:
+            try:
+                kind, arg = parse_spec(name)
+            except ValueError as e:
+                raise PlanError(str(e), loc=loc) from None
+            if kind not in BUILT_IN:
+                raise PlanError(f"controller {name!r}: the live service flies the built-in kinds only ({', '.join(BUILT_IN)})", loc=loc)
             if arg is not None and arg not in ctx.models:
                 _checkpoint(out, models_dir, arg, arg, loc)
-        elif kind not in BUILT_IN:
-            raise PlanError(f"controller {name!r}: the live service flies the built-in kinds only ({', '.join(BUILT_IN)})", loc=loc)
-        else:
-            ctx.controller(name, params)  # designed here, not in the sim thread
-    ctx.load = _loaded_only
-    # what flies, from the start and after each switch: the steps a compiled run needs built
-    out.flies = [ctx.controller(sc.controller, params)]
-    out.flies += [ctx.model(n) if w == "checkpoint" else ctx.controller(n, params) for loc, w, n in named(sc) if loc[0] == "events"]
+        flown = ctx.model(name) if what == "checkpoint" else ctx.controller(name, params)  # designed here, not in the sim thread
+        if loc[0] == "events":
+            switches.append(flown)
+    out.flies = [ctx.controller(sc.controller, params), *switches]
     out.ude = params.ude.enabled if sc.ude is None else sc.ude
     out.x0 = initial_state(sc, params)
     cur = runner.loop

@@ -203,12 +203,7 @@ class Runner:
     def traces(self, *, since: float | None, signals: list[str], run: Run = "main") -> dict[str, np.ndarray]:
         """Rows with t > since of the named signals, scenario 0: t (N,), each (N, *shape).
         run="twin": the twin's since its fork; LookupError when none flies."""
-        with self._trace_lock:
-            store = self._traces if run == "main" else self._twin_traces
-            if store is None:
-                raise LookupError("no twin is flying: POST /twin forks one")
-            a = store.arrays(since=since, signals=signals)
-        return scenario0(a)
+        return scenario0(self.with_traces(lambda st: st.arrays(since=since, signals=signals), run=run))
 
     def with_rings(self, fn: Callable[[Traces, Traces | None], T]) -> T:
         """fn(main ring, twin ring or None) under the rings' lock; keep fn short."""
@@ -369,9 +364,10 @@ class Runner:
 
     def _build_then(self, what: str, build: Callable[[], None], then: Callable[[bool], Any]) -> Building:
         """Call build() (``ClosedLoop.build_step``) in a thread of its own, the run paused
-        meanwhile, then then(whether the run was paused before). A compiled build holds the GIL for seconds, in stretches that no switch interval breaks
-        up: a sim thread stepping beside it misses deadlines by the score, so the run waits, paused,
-        instead. Conflict while another build runs."""
+        meanwhile, then then(whether the run was paused before). A compiled build holds the GIL
+        for seconds, in stretches that no switch interval breaks up: a sim thread stepping beside
+        it misses deadlines by the score, so the run waits, paused, instead. Conflict while
+        another build runs."""
         with self._build_lock:
             if self._build is not None and self._build[2] is None:
                 raise Conflict(f"a build is already running ({self._build[0]}); GET /state's build says when it is done")
